@@ -1,0 +1,4 @@
+# No paper disturbance goes with this graph: f = 0.
+defaults:
+  - none
+  - _self_

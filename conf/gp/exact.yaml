@@ -1,0 +1,19 @@
+# One exact GP per agent and output dimension (eq. control-law), hyperparameters by the exact
+# marginal likelihood. The paper gives neither sampling period, budget, noise nor fitting.
+_target_: flockgp.gp.learner.GPLearner
+_partial_: true
+model: exact
+kernel: ${kernel}
+inputs: velocity     # state = p_i = [q_i, v_i] as in the paper | velocity | position (README: ablation)
+budget: 200          # at most this many points per agent (the data-budget ablation axis)
+inducing: 50         # M, for sgpr / svgp
+noise_std: 1.0       # std of the Gaussian measurement noise added to y_i
+sample_every: 0.05   # [s] between measurements, eq. (for:dataset)
+update_every: 1.0    # [s] between data switches (refits) until the budget is full (Assumption 1)
+first_update: null   # [s] of the first fit; null: update_every
+optimizer: adam      # adam | lbfgs
+iters: 100
+lr: 0.05
+offline: false
+jitter: 1.0e-8
+seed: ${seed}

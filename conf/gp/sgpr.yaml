@@ -1,0 +1,5 @@
+# Inducing-point GP with the collapsed (Titsias) bound, gpytorch's InducingPointKernel.
+defaults:
+  - exact
+  - _self_
+model: sgpr

@@ -1,0 +1,10 @@
+# A random minimally rigid graph grown by Henneberg type-I additions, at a generic target shape
+# with neighbours ~scale apart. q0 = shape + N(0, (spread*scale)^2), v0 ~ N(0, speed^2).
+_target_: flockgp.graphs.henneberg
+n: 20
+dim: 2
+seed: 0
+scale: 300.0
+spread: 0.3
+speed: 10.0
+check_rank: auto

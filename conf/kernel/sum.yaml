@@ -1,0 +1,6 @@
+# A sum composed in yaml: each part is a scaled ARD kernel; add or swap parts freely.
+_target_: flockgp.gp.kernels.sum_
+_partial_: true
+kernels:
+  - {_target_: flockgp.gp.kernels.rbf, _partial_: true}
+  - {_target_: flockgp.gp.kernels.matern, _partial_: true, nu: 0.5}

@@ -1,0 +1,11 @@
+# Horizon and numerics. The paper gives neither horizon nor sampling period.
+_target_: flockgp.simulate.SimConfig
+T: 20.0            # horizon [s]
+dt: 1.0e-3         # RK4 step [s]; accurate to ~1e-7 relative at the default gains
+record_every: 10   # steps between records (memory stays bounded on long runs)
+batch: 1           # K seeded copies in one tensor batch; member 0 is unperturbed
+perturb_q: 20.0    # std of the initial-position perturbation of members 1..K-1
+perturb_v: 2.0     # std of the initial-velocity perturbation
+max_state: 1.0e8   # |q| or |v| beyond this marks the run diverged
+device: cpu
+dtype: float64

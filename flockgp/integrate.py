@@ -1,0 +1,58 @@
+"""Classical fourth-order Runge-Kutta, as one step and as a fixed-step loop.
+
+The vector field is a plain callable ``f(t, x, args) -> dx/dt`` on tensors of any shape, so
+batch dimensions are simply part of x (as in torchdiffeq's ``odeint``). The method is the
+classical RK4 (weights 1/6, 1/3, 1/3, 1/6), not the 3/8 rule.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+__all__ = ["rk4_step", "odeint_rk4"]
+
+VectorField = Callable[[float, torch.Tensor, object], torch.Tensor]
+
+
+def rk4_step(f: VectorField, t: float, x: torch.Tensor, dt: float, args=None) -> torch.Tensor:
+    """One classical RK4 step x(t) -> x(t + dt). Returns a new tensor."""
+    h2 = 0.5 * dt
+    k1 = f(t, x, args)
+    k2 = f(t + h2, torch.add(x, k1, alpha=h2), args)
+    k3 = f(t + h2, torch.add(x, k2, alpha=h2), args)
+    k4 = f(t + dt, torch.add(x, k3, alpha=dt), args)
+    acc = torch.add(k1, k2, alpha=2.0).add_(k3, alpha=2.0).add_(k4)
+    return acc.mul_(dt / 6.0).add_(x)
+
+
+def odeint_rk4(
+    f: VectorField,
+    x0: torch.Tensor,
+    t0: float,
+    dt: float,
+    steps: int,
+    args=None,
+    record_every: int = 1,
+    callback: Callable[[int, float, torch.Tensor], bool | None] | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Integrate ``steps`` fixed RK4 steps from x0, recording every ``record_every`` steps.
+
+    Records include the initial state and, if ``steps`` is not a multiple of record_every, the
+    final state. ``callback(step, t, x)`` runs after each step on the new state; returning True
+    stops the loop early. Returns (t (R,), x (R, *x0.shape)).
+    """
+    n_rec = steps // record_every + 1 + (steps % record_every != 0)
+    ts = torch.empty(n_rec, dtype=torch.float64)
+    xs = x0.new_empty((n_rec, *x0.shape))
+    ts[0], xs[0] = t0, x0
+    r, x = 1, x0
+    for k in range(1, steps + 1):
+        x = rk4_step(f, t0 + (k - 1) * dt, x, dt, args)
+        if k % record_every == 0 or k == steps:
+            ts[r], xs[r] = t0 + k * dt, x
+            r += 1
+        if callback is not None and callback(k, t0 + k * dt, x):
+            break
+    return ts[:r], xs[:r]

@@ -1,0 +1,156 @@
+"""Metrics of a run: shape error, velocity disagreement, Lyapunov function, flock motion.
+
+All take recorded tensors of shape (R, B, n, d) and return per-record (R, B) series or
+per-member (B,) values; :func:`summary` reduces them to the scalars of metrics.json (means
+over the batch).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from flockgp.graphs import relative_positions, squared_distance_error
+
+__all__ = [
+    "shape_error",
+    "velocity_disagreement",
+    "lyapunov",
+    "mean_velocity",
+    "mean_neighbour_distance",
+    "min_pairwise_distance",
+    "settling_time",
+    "force_rmse",
+    "series",
+    "summary",
+]
+
+#: Above this many agents the minimum distance is taken over graph edges only.
+ALL_PAIRS_MAX_N = 500
+
+
+def shape_error(q: torch.Tensor, edges, distances) -> torch.Tensor:
+    """|e| with e_k = |z_k|^2 - d_k^2, eq. (e_k). (..., n, d) -> (...)."""
+    return torch.linalg.vector_norm(squared_distance_error(q, edges, distances), dim=-1)
+
+
+def velocity_disagreement(v: torch.Tensor) -> torch.Tensor:
+    """|delta| with delta_i = v_i - mean(v) (section 3). (..., n, d) -> (...)."""
+    delta = v - v.mean(-2, keepdim=True)
+    return torch.linalg.vector_norm(delta.flatten(-2), dim=-1)
+
+
+def lyapunov(q: torch.Tensor, v: torch.Tensor, edges, distances) -> torch.Tensor:
+    """V(e, delta) = 1/2 |e|^2 + |delta|^2, eq. (V)."""
+    return 0.5 * shape_error(q, edges, distances) ** 2 + velocity_disagreement(v) ** 2
+
+
+def mean_velocity(v: torch.Tensor) -> torch.Tensor:
+    """The flock's average velocity v_bar (..., d)."""
+    return v.mean(-2)
+
+
+def mean_neighbour_distance(q: torch.Tensor, edges) -> torch.Tensor:
+    """Average of |q_i - q_j| over the graph's edges (the paper's "average distance")."""
+    return torch.linalg.vector_norm(relative_positions(q, edges), dim=-1).mean(-1)
+
+
+def min_pairwise_distance(q: torch.Tensor, edges) -> tuple[torch.Tensor, str]:
+    """Minimum over the run of the distance between any two agents, per member (B,).
+
+    Uses all pairs for n <= ALL_PAIRS_MAX_N and the graph's edges beyond; returns the scope.
+    """
+    R, B, n, _ = q.shape
+    if n <= ALL_PAIRS_MAX_N:
+        iu = torch.triu_indices(n, n, 1)
+        best = torch.full((B,), math.inf, dtype=q.dtype)
+        for chunk in q.split(max(1, 200_000 // (n * n)), 0):  # bounded memory
+            d = torch.cdist(chunk, chunk)[..., iu[0], iu[1]]
+            best = torch.minimum(best, d.amin(dim=(0, 2)))
+        return best, "all_pairs"
+    d = torch.linalg.vector_norm(relative_positions(q, edges), dim=-1)
+    return d.amin(dim=(0, 2)), "edges"
+
+
+def settling_time(t: torch.Tensor, V_norm: torch.Tensor, tol: float) -> torch.Tensor:
+    """First recorded time after which V/V(0) stays <= tol, per member (B,); NaN if never."""
+    above = V_norm > tol  # (R, B)
+    R = above.shape[0]
+    idx = torch.arange(R).unsqueeze(1).expand_as(above)
+    last_above = torch.where(above, idx, torch.full_like(idx, -1)).amax(0)  # (B,)
+    out = torch.full(last_above.shape, math.nan, dtype=t.dtype)
+    ok = last_above < R - 1
+    out[ok] = t[(last_above[ok] + 1)]
+    return out
+
+
+def force_rmse(f_true: torch.Tensor, f_pred: torch.Tensor, t: torch.Tensor) -> dict:
+    """RMS of f_true - f_pred and of f_true over the second half of the run, all agents/axes.
+
+    Also the same over the disturbed agents only (those whose force is not identically 0).
+    """
+    half = t >= 0.5 * float(t[-1]) if len(t) else t.bool()
+    ft, fp = f_true[half], f_pred[half]
+    err = ft - fp
+    out = {
+        "force_rmse": float(err.pow(2).mean().sqrt()),
+        "force_rms": float(ft.pow(2).mean().sqrt()),
+    }
+    disturbed = (f_true.abs().amax(dim=(0, 1, 3)) > 0) if len(t) else None
+    if disturbed is not None and bool(disturbed.any()):
+        out["force_rmse_disturbed"] = float(err[:, :, disturbed].pow(2).mean().sqrt())
+        out["force_rms_disturbed"] = float(ft[:, :, disturbed].pow(2).mean().sqrt())
+    return out
+
+
+def series(res) -> dict[str, torch.Tensor]:
+    """Per-record series of a SimResult: (R, B) scalars and (R, B, d) mean velocity."""
+    fw = res.framework
+    V = lyapunov(res.q, res.v, fw.edges, fw.distances)
+    return {
+        "shape_error": shape_error(res.q, fw.edges, fw.distances),
+        "velocity_disagreement": velocity_disagreement(res.v),
+        "lyapunov": V,
+        "lyapunov_normalized": V / V[:1].clamp_min(torch.finfo(V.dtype).tiny),
+        "mean_velocity": mean_velocity(res.v),
+        "mean_neighbour_distance": mean_neighbour_distance(res.q, fw.edges),
+    }
+
+
+def summary(res, settle_tol: float = 1e-3) -> dict:
+    """The scalars of metrics.json (means over the batch), from a SimResult."""
+    s = series(res)
+    mv = s["mean_velocity"]
+    drift = torch.linalg.vector_norm(mv[-1] - mv[0], dim=-1)
+    mind, scope = min_pairwise_distance(res.q, res.framework.edges)
+    settle = settling_time(res.t, s["lyapunov_normalized"], settle_tol)
+
+    def m(x):
+        return float(x.double().mean())
+
+    out = {
+        "shape_error_initial": m(s["shape_error"][0]),
+        "shape_error_final": m(s["shape_error"][-1]),
+        "velocity_disagreement_initial": m(s["velocity_disagreement"][0]),
+        "velocity_disagreement_final": m(s["velocity_disagreement"][-1]),
+        "lyapunov_final": m(s["lyapunov"][-1]),
+        "lyapunov_normalized_final": m(s["lyapunov_normalized"][-1]),
+        "mean_velocity_drift": m(drift),
+        "mean_neighbour_distance_final": m(s["mean_neighbour_distance"][-1]),
+        "min_distance": m(mind),
+        "min_distance_scope": scope,
+        "min_desired_distance": float(res.framework.distances.min()),
+        "settling_time": m(settle) if bool(torch.isfinite(settle).all()) else None,
+        "settle_tol": settle_tol,
+        "t_final": float(res.t[-1]),
+        "steps": res.steps,
+        "wall_time_s": res.wall_time_s,
+        "steps_per_s": res.steps_per_s,
+        "batch": int(res.q.shape[1]),
+        "diverged": bool(res.diverged),
+        "diverged_at": res.diverged_at,
+        "controller": res.controller,
+    }
+    out.update(force_rmse(res.f_true, res.f_pred, res.t))
+    return out

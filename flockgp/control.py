@@ -2,11 +2,13 @@
 
     u = -k_v script-L v - k_e R(z)^T e(z) - f_hat(q, v) - mu(rho | p, D_m)
 
-With w_k = k_v (v_i - v_j) + k_e e_k z_k on edge k = (i, j), both feedback terms are the
-incidence matrix applied to w: script-L v = (B (x) I) (B (x) I)^T v and
-R^T e = (B (x) I) D(z) e, so -u - f_hat - mu = (B (x) I) w. Agent i thus uses only its
-neighbours' relative states and its own model (Remark after Theorem thmain). The product with
-B is two `index_add_` calls over the edge list: no dense n x n (or n x |E|) matrix is formed.
+The loop's state is agent-major, x of shape (n, B, 2, d) holding [q, v], so that the edge
+gathers and scatters below move whole rows. With w_k = k_v (v_i - v_j) + k_e e_k z_k on edge
+k = (i, j), both feedback terms are the incidence matrix applied to w:
+script-L v = (B (x) I) (B (x) I)^T v and R^T e = (B (x) I) D(z) e, so that
+-u - f_hat - mu = (B (x) I) w. Agent i thus uses only its neighbours' relative states and its
+own model (Remark after Theorem thmain). The product with B is two `index_add_` calls over the
+edge list: no dense n x n (or n x |E|) matrix is formed.
 
 Controllers (the `controller` config group):
     nominal   f_hat = mu = 0                                 (the paper's "unknown model")
@@ -22,29 +24,43 @@ from flockgp.disturbances import Disturbance
 from flockgp.errors import FlockConfigError, check_positive
 from flockgp.graphs import Framework
 
-__all__ = ["FlockingController", "EdgeOperator", "closed_loop"]
+__all__ = [
+    "FlockingController",
+    "EdgeOperator",
+    "closed_loop",
+    "to_agent_major",
+    "from_agent_major",
+]
 
 MODELS = ("none", "oracle")
 
 
 class EdgeOperator:
-    """Gather/scatter along the edge list: (B (x) I_d)^T and (B (x) I_d) as index operations."""
+    """(B (x) I_d)^T and (B (x) I_d) as row gathers and scatters over the edge list.
+
+    Works on agent-major tensors (n, ...): a gather or scatter then moves whole contiguous rows,
+    the fastest form of ``index_select``/``index_add_`` on the CPU and the GPU.
+    """
 
     def __init__(self, edges: torch.Tensor, n: int, device="cpu"):
         self.n = n
         self.tail = edges[:, 0].to(device=device, dtype=torch.long).contiguous()
         self.head = edges[:, 1].to(device=device, dtype=torch.long).contiguous()
 
-    def diff(self, x: torch.Tensor, dim: int = -2) -> torch.Tensor:
-        """(B (x) I)^T x along ``dim``: x_tail - x_head for each edge."""
-        return x.index_select(dim, self.tail) - x.index_select(dim, self.head)
+    def diff(self, x: torch.Tensor) -> torch.Tensor:
+        """(B (x) I)^T x for x of shape (n, ...): x_tail - x_head, shape (E, ...)."""
+        return x.index_select(0, self.tail).sub_(x.index_select(0, self.head))
 
-    def apply(self, w: torch.Tensor) -> torch.Tensor:
-        """(B (x) I) w: sum of w_k over edges with tail i minus those with head i."""
-        out = w.new_zeros(w.shape[0], self.n, w.shape[-1])
-        out.index_add_(1, self.tail, w)
-        out.index_add_(1, self.head, w, alpha=-1)
-        return out
+    def apply(self, w: torch.Tensor, out: torch.Tensor | None = None, alpha: float = 1.0):
+        """out + alpha (B (x) I) w for w of shape (E, ...): tail edges minus head edges.
+
+        ``out`` (n, ...) is updated in place; a zero tensor when None.
+        """
+        w2 = w.reshape(w.shape[0], -1)
+        o2 = w2.new_zeros(self.n, w2.shape[1]) if out is None else out.view(self.n, -1)
+        o2.index_add_(0, self.tail, w2, alpha=alpha)
+        o2.index_add_(0, self.head, w2, alpha=-alpha)
+        return o2.view(self.n, *w.shape[1:])
 
 
 class FlockingController:
@@ -86,51 +102,72 @@ class FlockingController:
         if self.learn and learner is None:
             raise FlockConfigError("controller.learn", True, "needs a learner (the gp group)")
         self.ops = EdgeOperator(graph.edges, graph.n, device)
-        self.d2 = (graph.distances**2).to(dtype=dtype, device=device)
+        self.d2_col = (graph.distances**2).to(dtype=dtype, device=device).unsqueeze(1)
 
     # ---------------------------------------------------------------- feedback terms
     def edge_weights(self, x: torch.Tensor) -> torch.Tensor:
-        """w_k = k_v (v_i - v_j) + k_e e_k z_k for the stacked state x (B, 2, n, d) -> (B,E,d)."""
-        dz = self.ops.diff(x)  # (B, 2, E, d): z_k and the relative velocity
-        z, dv = dz[:, 0], dz[:, 1]
-        e = (z * z).sum(-1).sub_(self.d2)  # eq. (e_k)
+        """w_k = k_v (v_i - v_j) + k_e e_k z_k for the agent-major state x (n, B, 2, d).
+
+        Returns (E, B, d).
+        """
+        dz = self.ops.diff(x)  # (E, B, 2, d): z_k and the relative velocity
+        z, dv = dz[:, :, 0], dz[:, :, 1]
+        e = (z * z).sum(-1).sub_(self.d2_col)  # eq. (e_k), (E, B)
         return torch.addcmul(dv.mul_(self.k_v), e.unsqueeze_(-1), z, value=self.k_e)
 
-    def feedback(self, x: torch.Tensor) -> torch.Tensor:
-        """-k_v script-L v - k_e R(z)^T e(z) for x (B, 2, n, d) -> (B, n, d)."""
-        return self.ops.apply(self.edge_weights(x)).neg_()
+    def feedback(self, x: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
+        """-k_v script-L v - k_e R(z)^T e(z) for x (n, B, 2, d) -> (n, B, d).
+
+        With ``out`` (n, B, d, contiguous), the feedback is added to it in place.
+        """
+        return self.ops.apply(self.edge_weights(x), out, alpha=-1.0)
 
     def compensation(self, x: torch.Tensor, f: torch.Tensor | None) -> torch.Tensor | None:
-        """f_hat + mu at the state x, given the true force f where the oracle needs it."""
+        """f_hat + mu at the agent-major state x (n, B, 2, d), given the true force f (n, B, d)
+        where the oracle needs it. Returns (n, B, d) or None."""
         c = f if self.model == "oracle" else None
         if self.learn:
-            mu = self.learner.mean(x[:, 0], x[:, 1])
+            q, v = x[:, :, 0].transpose(0, 1), x[:, :, 1].transpose(0, 1)  # (B, n, d) views
+            mu = self.learner.mean(q, v).transpose(0, 1)
             c = mu if c is None else c + mu
         return c
 
     def __call__(self, q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-        """u(q, v), shapes (B, n, d)."""
-        x = torch.stack((q, v), 1)
+        """u(q, v) for q, v of shape (B, n, d) -> (B, n, d)."""
+        x = to_agent_major(q, v)
         f = self.disturbance.from_state(x) if self.model == "oracle" else None
         u = self.feedback(x)
         c = self.compensation(x, f)
-        return u if c is None else u - c
+        return (u if c is None else u - c).transpose(0, 1)
 
 
 def closed_loop(controller: FlockingController, disturbance: Disturbance | None):
     """The vector field of eq. (double) under the law: x' = [v, u + f] for x = [q, v].
 
-    Returns ``field(t, x, args)`` on stacked states of shape (B, 2, n, d), as the integrator
-    wants. The oracle's f_hat is subtracted in u and f added back by the plant, as written.
+    Returns ``field(t, x, args)`` on agent-major stacked states x of shape (n, B, 2, d), as the
+    integrator wants. v' = f - (f_hat + mu) - (B (x) I) w is accumulated into one buffer: the
+    plant's f, minus the controller's compensation, plus its feedback, scattered in place.
     """
 
     def field(t, x, args=None):
-        f = disturbance.from_state(x) if disturbance is not None else None
-        u = controller.feedback(x)
-        c = controller.compensation(x, f)
+        if disturbance is not None:
+            acc = disturbance.from_state(x)  # a fresh tensor, ours to update in place
+        else:
+            acc = torch.zeros_like(x[:, :, 1], memory_format=torch.contiguous_format)
+        c = controller.compensation(x, acc if controller.model == "oracle" else None)
         if c is not None:
-            u = u - c
-        acc = u if f is None else u + f
-        return torch.stack((x[:, 1], acc), 1)
+            acc = acc - c
+        controller.feedback(x, out=acc)
+        return torch.stack((x[:, :, 1], acc), 2)
 
     return field
+
+
+def to_agent_major(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Stack q, v of shape (B, n, d) into the loop's agent-major state x of shape (n, B, 2, d)."""
+    return torch.stack((q, v), 2).transpose(0, 1).contiguous()
+
+
+def from_agent_major(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(q, v) of shape (B, n, d), as views of the agent-major state x (n, B, 2, d)."""
+    return x[:, :, 0].transpose(0, 1), x[:, :, 1].transpose(0, 1)

@@ -33,8 +33,8 @@ COMPONENTS = {f"{s}_{a}": (si, ai) for si, s in enumerate("qv") for a, ai in AXE
 class Disturbance:
     """f(q, v) = sum of sinusoidal, constant and drag terms, eq. (double).
 
-    Call with q, v of shape (B, n, d), or with the stacked state x of shape (B, 2, n, d)
-    through :meth:`from_state`; returns (B, n, d).
+    Call with q, v of shape (B, n, d) -> (B, n, d), or, in the simulation loop, with the
+    agent-major stacked state x of shape (n, B, 2, d) through :meth:`from_state` -> (n, B, d).
     """
 
     def __init__(self, agents: Mapping | None = None, name: str = "custom"):
@@ -43,7 +43,8 @@ class Disturbance:
         for k in self.spec:
             if k < 1:
                 raise FlockConfigError(f"disturbance.agents.{k}", k, "agents are numbered from 1")
-        self._bound: tuple | None = None
+        self._bound = None
+        self.n = self.dim = None
 
     # ------------------------------------------------------------------ compile to tensors
     def bind(self, n: int, dim: int, dtype=torch.float64, device="cpu") -> Disturbance:
@@ -75,8 +76,8 @@ class Disturbance:
                         if of not in COMPONENTS or COMPONENTS[of][1] >= dim:
                             raise FlockConfigError(f"{key}.of", of, "unknown state component")
                         s, c = COMPONENTS[of]
-                        src.append((s * n + i) * dim + c)
-                        dst.append(i * dim + a)
+                        src.append((i, s, c))
+                        dst.append((i, a))
                         amp.append(float(term.get("amp", 1.0)))
                         freq.append(float(term.get("freq", 1.0)))
                         phase.append(math.pi / 2 if term["fn"] == "cos" else 0.0)
@@ -86,38 +87,62 @@ class Disturbance:
                             key, term, "a term is {fn: sin|cos, of, amp, freq}, {const} or {drag}"
                         )
 
-        def t(x, dt=dtype):
-            return torch.tensor(x, dtype=dt, device=device)
-
-        self.n, self.dim = n, dim
-        self._src = t(src, torch.long)
-        self._dst = t(dst, torch.long)
-        self._amp, self._freq, self._phase = t(amp), t(freq), t(phase)
-        self._const = const.to(device).reshape(n * dim)
-        self._drag = drag.to(device) if bool(drag.any()) else None
-        self._has_wave = len(src) > 0
-        self._bound = (n, dim, dtype, torch.device(device))
+        self.n, self.dim, self.dtype, self.device = n, dim, dtype, torch.device(device)
+        # term k reads component (i_k, s_k, c_k) of the state and adds to f[i_k, a_k]
+        self._terms = (src, dst, amp, freq, phase)
+        self._const = const.to(device).unsqueeze(1)  # (n, 1, d), broadcast over the batch
+        self._drag = drag.to(device).unsqueeze(1) if bool(drag.any()) else None
+        self._per_batch: dict[int, tuple] = {}
+        self._bound = True
         return self
+
+    def _indices(self, B: int) -> tuple:
+        """Flat gather/scatter indices into the agent-major (n, B, 2, d) state, for batch B."""
+        if B not in self._per_batch:
+            src, dst, amp, freq, phase = self._terms
+            d = self.dim
+            b = torch.arange(B)
+            i_s, s_s, c_s = torch.tensor(src, dtype=torch.long).T
+            i_d, a_d = torch.tensor(dst, dtype=torch.long).T
+            flat_src = (((i_s[:, None] * B + b) * 2 + s_s[:, None]) * d + c_s[:, None]).reshape(-1)
+            flat_dst = ((i_d[:, None] * B + b) * d + a_d[:, None]).reshape(-1)
+
+            def rep(x):
+                return torch.tensor(x, dtype=self.dtype).repeat_interleave(B).to(self.device)
+
+            self._per_batch[B] = (
+                flat_src.to(self.device),
+                flat_dst.to(self.device),
+                rep(amp),
+                rep(freq),
+                rep(phase),
+            )
+        return self._per_batch[B]
 
     # ------------------------------------------------------------------ evaluation
     def from_state(self, x: torch.Tensor) -> torch.Tensor:
-        """f for the stacked state x = [q, v] of shape (B, 2, n, d) -> (B, n, d)."""
-        B = x.shape[0]
-        f = self._const.expand(B, -1)
-        if self._has_wave:
-            s = x.reshape(B, -1).index_select(1, self._src)
-            w = torch.sin(torch.addcmul(self._phase, self._freq, s)).mul_(self._amp)
-            f = f.index_add(1, self._dst, w)
-        f = f.reshape(B, self.n, self.dim)
+        """f for the agent-major stacked state x = [q, v] of shape (n, B, 2, d) -> (n, B, d).
+
+        Always returns a new contiguous tensor, which the caller may update in place.
+        """
+        B = x.shape[1]
+        # (n, B, d), always a fresh copy of the constant terms (repeat() is slower)
+        f = self._const.expand(self.n, B, self.dim).clone(memory_format=torch.contiguous_format)
+        if self._terms[0]:
+            src, dst, amp, freq, phase = self._indices(B)
+            s = x.reshape(-1).index_select(0, src)
+            w = torch.sin(torch.addcmul(phase, freq, s)).mul_(amp)
+            f.view(-1).index_add_(0, dst, w)
         if self._drag is not None:
-            f = f - self._drag * x[:, 1]
+            f = f.addcmul_(self._drag, x[:, :, 1], value=-1.0)
         return f
 
     def __call__(self, q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
         """f(q, v) with q, v of shape (B, n, d) -> (B, n, d)."""
-        if self._bound is None or self._bound[:2] != (q.shape[-2], q.shape[-1]):
+        if self._bound is None or (self.n, self.dim) != (q.shape[-2], q.shape[-1]):
             self.bind(q.shape[-2], q.shape[-1], q.dtype, q.device)
-        return self.from_state(torch.stack((q, v), 1))
+        x = torch.stack((q, v), 2).transpose(0, 1).contiguous()
+        return self.from_state(x).transpose(0, 1)
 
     @property
     def disturbed_agents(self) -> list[int]:

@@ -29,7 +29,7 @@ from flockgp.errors import FlockConfigError
 from flockgp.metrics import summary
 from flockgp.simulate import SimConfig, simulate
 
-__all__ = ["main", "run_config", "VARIANTS"]
+__all__ = ["main", "run", "run_config", "compose", "build", "make_controller", "VARIANTS"]
 
 #: Controller variants of the paper's figures, as changes to the selected controller config.
 VARIANTS = {
@@ -132,6 +132,26 @@ def run_config(cfg: DictConfig, out_dir: str | Path | None) -> dict:
                 if "learning" in results and res.controller != "learning":
                     plots.plot_forces(results["learning"], out / "figures", title)
     return metrics
+
+
+def compose(overrides: list[str] | tuple[str, ...] = ()) -> DictConfig:
+    """The composed run config for CLI-style ``overrides``, for use from Python or notebooks."""
+    from hydra import compose as _compose
+    from hydra import initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+
+    if GlobalHydra.instance().is_initialized():
+        return _compose(config_name="config", overrides=list(overrides))
+    with initialize_config_module(config_module="flockgp.conf", version_base="1.3"):
+        return _compose(config_name="config", overrides=list(overrides))
+
+
+def run(overrides: list[str] | tuple[str, ...] = (), out_dir: str | Path | None = None) -> dict:
+    """Run as the CLI would, from Python: ``run(["experiment=tetra", "sim.T=5"], "out/")``.
+
+    Returns the metrics; artifacts are written to ``out_dir`` when given.
+    """
+    return run_config(compose(overrides), out_dir)
 
 
 def _cleanup(out: Path):

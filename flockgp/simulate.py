@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from flockgp.control import FlockingController, closed_loop
+from flockgp.control import FlockingController, closed_loop, from_agent_major, to_agent_major
 from flockgp.disturbances import Disturbance
 from flockgp.errors import FlockConfigError, check_positive
 from flockgp.graphs import Framework
@@ -99,15 +99,16 @@ class SimResult:
 
 
 def initial_state(fw: Framework, sim: SimConfig, seed: int = 0) -> torch.Tensor:
-    """Stacked x0 = [q0, v0] of shape (B, 2, n, d); members >= 1 are seeded perturbations."""
+    """Agent-major x0 = [q0, v0] of shape (n, B, 2, d); members >= 1 are seeded perturbations."""
     dtype, dev = sim.torch_dtype, sim.device
-    x0 = torch.stack((fw.q0, fw.v0)).to(torch.float64).expand(sim.batch, -1, -1, -1).clone()
+    q0 = fw.q0.to(torch.float64).expand(sim.batch, -1, -1).clone()
+    v0 = fw.v0.to(torch.float64).expand(sim.batch, -1, -1).clone()
     if sim.batch > 1:
         g = torch.Generator().manual_seed(int(seed))
-        noise = torch.randn(sim.batch - 1, 2, fw.n, fw.dim, generator=g, dtype=torch.float64)
-        scale = torch.tensor([sim.perturb_q, sim.perturb_v], dtype=torch.float64)
-        x0[1:] += noise * scale.view(1, 2, 1, 1)
-    return x0.to(dtype=dtype, device=dev)
+        shape = (sim.batch - 1, fw.n, fw.dim)
+        q0[1:] += sim.perturb_q * torch.randn(shape, generator=g, dtype=torch.float64)
+        v0[1:] += sim.perturb_v * torch.randn(shape, generator=g, dtype=torch.float64)
+    return to_agent_major(q0, v0).to(dtype=dtype, device=dev)
 
 
 class _Observer:
@@ -133,12 +134,13 @@ class _Observer:
             self.bar_every = max(1, sim.steps // 200)
 
     def observe(self, x: torch.Tensor):
-        """u, f, f_pred (= f_hat + mu) and f_std at the state x (B, 2, n, d)."""
-        f = self.dist.from_state(x) if self.dist is not None else torch.zeros_like(x[:, 0])
+        """u, f, f_pred (= f_hat + mu) and f_std, each (n, B, d), at the state x (n, B, 2, d)."""
+        f = self.dist.from_state(x) if self.dist is not None else torch.zeros_like(x[:, :, 0])
         u = self.c.feedback(x)
         std = None
         if self.c.learn:
-            mu, std = self.learner.mean_std(x[:, 0], x[:, 1])
+            mu, std = self.learner.mean_std(*from_agent_major(x))
+            mu, std = mu.transpose(0, 1), std.transpose(0, 1)
             pred = mu + f if self.c.model == "oracle" else mu
         else:
             pred = f if self.c.model == "oracle" else None
@@ -149,11 +151,11 @@ class _Observer:
     def record(self, x: torch.Tensor):
         u, f, pred, std = self.observe(x)
         r = self.r
-        self.u[r], self.f_true[r] = u, f
+        self.u[r], self.f_true[r] = u.transpose(0, 1), f.transpose(0, 1)
         if pred is not None:
-            self.f_pred[r] = pred
+            self.f_pred[r] = pred.transpose(0, 1)
         if std is not None:
-            self.f_std[r] = std
+            self.f_std[r] = std.transpose(0, 1)
         self.r += 1
 
     def __call__(self, k: int, t: float, x: torch.Tensor) -> bool:
@@ -161,7 +163,8 @@ class _Observer:
             u, f, pred, _ = self.observe(x)
             acc = u + f  # v' of eq. (double)
             f_hat = f if self.c.model == "oracle" else 0.0
-            self.learner.measure(t, x[:, 0], x[:, 1], acc - f_hat - u)  # eq. (for:dataset)
+            y = (acc - f_hat - u).transpose(0, 1)  # eq. (for:dataset), (B, n, d)
+            self.learner.measure(t, *from_agent_major(x), y)
             self.learner.maybe_switch(t)
         recorded = k % self.sim.record_every == 0 or k == self.sim.steps
         if recorded:
@@ -197,7 +200,8 @@ def simulate(
     n_rec = steps // sim.record_every + 1 + (steps % sim.record_every != 0)
     if progress is None:
         progress = sys.stderr.isatty() and steps >= 2000
-    obs = _Observer(controller, disturbance, learner, sim, n_rec, x0[:, 0].shape, progress)
+    shape = (sim.batch, framework.n, framework.dim)
+    obs = _Observer(controller, disturbance, learner, sim, n_rec, shape, progress)
     field = closed_loop(controller, disturbance)
     t0 = time.perf_counter()
     # no_grad, not inference_mode: a learner refits with autograd on the data it sampled here.
@@ -215,8 +219,8 @@ def simulate(
     ts, xs = ts[:r], xs[:r]
     return SimResult(
         t=ts,
-        q=xs[:, :, 0].clone(),
-        v=xs[:, :, 1].clone(),
+        q=xs[:, :, :, 0].transpose(1, 2).contiguous(),
+        v=xs[:, :, :, 1].transpose(1, 2).contiguous(),
         u=obs.u[:r],
         f_true=obs.f_true[:r],
         f_pred=obs.f_pred[:r],

@@ -7,8 +7,8 @@ defaults:
   - kernel: rbf
   - gp: exact
   - sim: default
-  - experiment: null
   - _self_
+  - experiment: null   # after _self_, so that a preset's top-level keys (compare) win
 
 seed: 0            # seeds the batch perturbations, measurement noise and GP initialisation
 progress: true     # tqdm bar on long runs; off when stderr is not a terminal

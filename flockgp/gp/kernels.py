@@ -1,0 +1,60 @@
+"""Kernel constructors usable as Hydra ``_target_``s with ``_partial_: true``.
+
+Each is a factory ``f(batch_shape=..., ard_num_dims=...) -> gpytorch Kernel``; the GP learner
+fills in batch_shape (B, n, d) and ard_num_dims (p) at run time. The paper picks identical
+kernels for every agent and output (section sec3) and uses the squared exponential one; every
+GP still gets its own hyperparameters.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+
+import gpytorch
+import torch
+
+__all__ = ["matern", "product", "rbf", "rq", "sum_"]
+
+KernelFactory = Callable[..., gpytorch.kernels.Kernel]
+
+
+def _scaled(base: gpytorch.kernels.Kernel, batch_shape) -> gpytorch.kernels.ScaleKernel:
+    return gpytorch.kernels.ScaleKernel(base, batch_shape=torch.Size(batch_shape))
+
+
+def rbf(batch_shape=(), ard_num_dims=None) -> gpytorch.kernels.Kernel:
+    """Scaled squared-exponential kernel with ARD lengthscales."""
+    bs = torch.Size(batch_shape)
+    return _scaled(gpytorch.kernels.RBFKernel(batch_shape=bs, ard_num_dims=ard_num_dims), bs)
+
+
+def matern(batch_shape=(), ard_num_dims=None, nu: float = 2.5) -> gpytorch.kernels.Kernel:
+    """Scaled Matern kernel (nu in {0.5, 1.5, 2.5}) with ARD lengthscales."""
+    bs = torch.Size(batch_shape)
+    base = gpytorch.kernels.MaternKernel(nu=float(nu), batch_shape=bs, ard_num_dims=ard_num_dims)
+    return _scaled(base, bs)
+
+
+def rq(batch_shape=(), ard_num_dims=None) -> gpytorch.kernels.Kernel:
+    """Scaled rational-quadratic kernel with ARD lengthscales."""
+    bs = torch.Size(batch_shape)
+    return _scaled(gpytorch.kernels.RQKernel(batch_shape=bs, ard_num_dims=ard_num_dims), bs)
+
+
+def _build(kernels: Iterable[KernelFactory], batch_shape, ard_num_dims):
+    built = [k(batch_shape=batch_shape, ard_num_dims=ard_num_dims) for k in kernels]
+    if not built:
+        from flockgp.errors import FlockConfigError
+
+        raise FlockConfigError("kernel.kernels", [], "needs at least one kernel factory")
+    return built
+
+
+def sum_(batch_shape=(), ard_num_dims=None, kernels=()) -> gpytorch.kernels.Kernel:
+    """Sum of already-scaled kernels, each given as a factory."""
+    return gpytorch.kernels.AdditiveKernel(*_build(kernels, batch_shape, ard_num_dims))
+
+
+def product(batch_shape=(), ard_num_dims=None, kernels=()) -> gpytorch.kernels.Kernel:
+    """Product of already-scaled kernels, each given as a factory."""
+    return gpytorch.kernels.ProductKernel(*_build(kernels, batch_shape, ard_num_dims))

@@ -1,0 +1,129 @@
+"""Online data set (eq. for:dataset): budget, NaN handling, finitely many switches (ass:1)."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from flockgp.gp import GPLearner, OnlineDataset, gp_inputs, input_dim
+
+DT = torch.float64
+
+
+@pytest.mark.parametrize("budget", [1, 5, 12])
+def test_budget_respected(budget, gen):
+    ds = OnlineDataset((2, 3), input_dim=4, output_dim=2, budget=budget, dtype=DT)
+    stored = [
+        ds.add(
+            torch.randn(2, 3, 4, generator=gen, dtype=DT),
+            torch.randn(2, 3, 2, generator=gen, dtype=DT),
+        )
+        for _ in range(budget + 4)
+    ]
+    assert stored == [True] * budget + [False] * 4
+    assert ds.m == budget and ds.full
+    assert ds.X.shape == (2, 3, budget, 4) and ds.Y.shape == (2, 3, budget, 2)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+@pytest.mark.parametrize("where", ["x", "y"])
+def test_nonfinite_sample_dropped_for_whole_batch(bad, where, gen):
+    ds = OnlineDataset((2, 3), input_dim=2, output_dim=2, budget=10, dtype=DT)
+    x0 = torch.randn(2, 3, 2, generator=gen, dtype=DT)
+    y0 = torch.randn(2, 3, 2, generator=gen, dtype=DT)
+    assert ds.add(x0, y0)
+    x, y = x0.clone(), y0.clone()
+    (x if where == "x" else y)[1, 2, 0] = bad
+    with pytest.warns(RuntimeWarning, match="NaN/inf"):
+        assert not ds.add(x, y)
+    assert ds.m == 1 and ds.dropped == 1
+    assert torch.isfinite(ds.X).all() and torch.isfinite(ds.Y).all()
+    torch.testing.assert_close(ds.X[..., 0, :], x0)
+
+
+def test_wrong_shape_raises():
+    ds = OnlineDataset((1, 2), input_dim=2, output_dim=2, budget=3)
+    with pytest.raises(ValueError, match="expected x"):
+        ds.add(torch.zeros(1, 3, 2, dtype=DT), torch.zeros(1, 3, 2, dtype=DT))
+
+
+@pytest.mark.parametrize(("inputs", "p"), [("state", 6), ("velocity", 3), ("position", 3)])
+def test_gp_inputs(inputs, p, gen):
+    q = torch.randn(2, 4, 3, generator=gen, dtype=DT)
+    v = torch.randn(2, 4, 3, generator=gen, dtype=DT)
+    x = gp_inputs(q, v, inputs)
+    assert x.shape == (2, 4, p) and input_dim(inputs, 3) == p
+    expect = {"state": torch.cat([q, v], -1), "velocity": v, "position": q}[inputs]
+    torch.testing.assert_close(x, expect, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize(
+    ("budget", "update_every", "sample_every"), [(6, 0.2, 0.05), (10, 0.1, 0.05)]
+)
+def test_finitely_many_switches(budget, update_every, sample_every, gen):
+    """A switch needs new data; once the budget is full and fitted, switching stops."""
+    learner = GPLearner(
+        budget=budget,
+        iters=2,
+        update_every=update_every,
+        sample_every=sample_every,
+        batch_shape=(1, 2),
+        dim=2,
+        seed=0,
+    )
+    steps = 400  # 20 s at dt = 0.05
+    for k in range(steps):
+        t = k * sample_every
+        v = torch.randn(1, 2, 2, generator=gen, dtype=DT)
+        learner.measure(t, torch.zeros_like(v), v, torch.sin(v))
+        learner.maybe_switch(t)
+    s = learner.state_dict_summary()
+    assert learner.data.m == budget
+    assert 1 <= s["switches"] <= budget - 1
+    # the last switch happened right after the budget filled, never later
+    t_full = learner.sample_times[-1]
+    assert t_full <= s["last_switch_time"] <= t_full + update_every + 1e-9
+    assert np.all(np.diff(s["switch_times"]) >= update_every - 1e-9)
+    assert not learner.maybe_switch(1e6)
+    assert learner.switches == s["switches"]
+    arrays = learner.arrays()
+    assert arrays["X"].shape == (1, 2, budget, 2) and arrays["t"].shape == (budget,)
+    assert arrays["lengthscale"].shape == (1, 2, 2, 2)
+
+
+def test_measurement_noise_is_seeded(gen):
+    """Same seed, same noisy targets; noise_std scales the added noise."""
+    ys = []
+    for seed in (7, 7, 8):
+        learner = GPLearner(noise_std=0.5, budget=50, batch_shape=(1, 2), dim=2, seed=seed)
+        for k in range(50):
+            learner.measure(
+                0.05 * k,
+                torch.zeros(1, 2, 2, dtype=DT),
+                torch.ones(1, 2, 2, dtype=DT),
+                torch.zeros(1, 2, 2, dtype=DT),
+            )
+        ys.append(learner.data.Y.clone())
+    torch.testing.assert_close(ys[0], ys[1], rtol=0, atol=0)
+    assert not torch.equal(ys[0], ys[2])
+    assert abs(float(ys[0].std()) - 0.5) < 0.1
+
+
+def test_too_few_points_gives_prior_with_warning():
+    learner = GPLearner(batch_shape=(1, 3), dim=2)
+    q = torch.zeros(1, 3, 2, dtype=DT)
+    # before any fit: the prior, silently
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert torch.equal(learner.mean(q, q), torch.zeros(1, 3, 2, dtype=DT))
+    with pytest.warns(RuntimeWarning, match="prior"):
+        learner.fit_offline(torch.ones(1, 3, 1, 2, dtype=DT), torch.ones(1, 3, 1, 2, dtype=DT))
+    mean, std = learner.mean_std(q, q)
+    assert torch.equal(mean, torch.zeros_like(mean)) and bool((std > 0).all())
+    # the online loop does not switch with fewer than 2 points
+    online = GPLearner(batch_shape=(1, 3), dim=2, update_every=0.1)
+    online.measure(0.0, q, q, q)
+    assert not online.maybe_switch(5.0)

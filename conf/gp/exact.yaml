@@ -9,11 +9,14 @@ budget: 200          # at most this many points per agent (the data-budget ablat
 inducing: 50         # M, for sgpr / svgp
 noise_std: 1.0       # std of the Gaussian measurement noise added to y_i
 sample_every: 0.05   # [s] between measurements, eq. (for:dataset)
-update_every: 1.0    # [s] between data switches (refits) until the budget is full (Assumption 1)
-first_update: null   # [s] of the first fit; null: update_every
+update_every: 0.1    # [s] between data switches until the budget is full (Assumption 1)
+first_update: 0.1    # [s] of the first switch; null: update_every
+refit_growth: 2.0    # refit hyperparameters (ML) when the data grew by this factor, and on the
+                     # full budget; other switches recompute the posterior only (1.0: always)
 optimizer: adam      # adam | lbfgs
-iters: 100
+iters: 100           # optimizer iterations of the first fit
 lr: 0.05
+warm_iters: 30       # iterations of later fits, warm-started from the last hyperparameters
 offline: false
 jitter: 1.0e-8
 seed: ${seed}

@@ -8,6 +8,7 @@ GPs. The module is kept between fits (warm start): only the data (and inducing p
 
 from __future__ import annotations
 
+import math
 import time
 
 import gpytorch
@@ -17,7 +18,11 @@ from torch import Tensor
 from flockgp.errors import FlockConfigError, check_positive
 from flockgp.gp.data import check_count
 
-__all__ = ["OPTIMIZERS", "check_optimizer", "fit_hyperparameters"]
+__all__ = ["OPTIMIZERS", "check_optimizer", "fit_hyperparameters", "exact_mll"]
+
+#: Exact GPs with at most this many points per GP use the direct Cholesky objective
+#: :func:`exact_mll` (the same value as gpytorch's, without its lazy-tensor overhead).
+DIRECT_MLL_MAX_M = 2000
 
 OPTIMIZERS = ("adam", "lbfgs")
 
@@ -36,6 +41,24 @@ def _params(*modules: torch.nn.Module) -> list[torch.nn.Parameter]:
             if p.requires_grad:
                 seen.setdefault(id(p), p)
     return list(seen.values())
+
+
+def exact_mll(model, likelihood, train_x: Tensor, train_y: Tensor) -> Tensor:
+    """log p(y | X, theta) / m of a zero-mean exact GP, batched: the value of gpytorch's
+    ``ExactMarginalLogLikelihood`` (without priors), computed with one batched Cholesky.
+
+    log p(y) = -1/2 y^T (K + s^2 I)^-1 y - sum log diag(chol(K + s^2 I)) - m/2 log(2 pi).
+    Returns shape (B, n, d); the kernel is evaluated through ``forward`` on plain tensors.
+    """
+    m = train_y.shape[-1]
+    K = model.covar_module.forward(train_x, train_x)
+    noise = likelihood.noise.unsqueeze(-1)  # (..., 1, 1)
+    eye = torch.eye(m, dtype=K.dtype, device=K.device)
+    L = torch.linalg.cholesky(K + noise * eye)
+    alpha = torch.cholesky_solve(train_y.unsqueeze(-1), L).squeeze(-1)
+    quad = (train_y * alpha).sum(-1)
+    logdet = 2.0 * torch.diagonal(L, dim1=-2, dim2=-1).log().sum(-1)
+    return -0.5 * (quad + logdet + m * math.log(2 * math.pi)) / m
 
 
 def fit_hyperparameters(
@@ -81,6 +104,11 @@ def fit_hyperparameters(
     else:
         mll = gpytorch.mlls.ExactMarginalLogLikelihood(likelihood, model)
         inputs = tuple(model.train_inputs)
+    direct = (
+        type(model).__name__ == "ExactGPModel"
+        and train_y.shape[-1] <= DIRECT_MLL_MAX_M
+        and not any(True for _ in model.named_priors())
+    )
     params = _params(model, likelihood)
     if step_q is not None:
         params = [p for p in params if id(p) not in skip]
@@ -89,7 +117,10 @@ def fit_hyperparameters(
         if step_q is not None:
             step_q()
         opt.zero_grad(set_to_none=True)
-        loss = -mll(model(*inputs), train_y).sum()
+        if direct:
+            loss = -exact_mll(model, likelihood, inputs[0], train_y).sum()
+        else:
+            loss = -mll(model(*inputs), train_y).sum()
         loss.backward()
         return loss
 

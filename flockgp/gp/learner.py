@@ -79,11 +79,13 @@ class GPLearner:
         inducing: int = 50,
         noise_std: float = 1.0,
         sample_every: float = 0.05,
-        update_every: float = 1.0,
-        first_update: float | None = None,
+        update_every: float = 0.1,
+        first_update: float | None = 0.1,
+        refit_growth: float = 2.0,
         optimizer: str = "adam",
         iters: int = 100,
         lr: float = 0.05,
+        warm_iters: int | None = 30,
         offline: bool = False,
         jitter: float = 1e-8,
         seed: int = 0,
@@ -113,7 +115,13 @@ class GPLearner:
                 self.first_update = float("nan")
             if not (self.first_update >= 0 and math.isfinite(self.first_update)):
                 raise FlockConfigError("gp.first_update", first_update, "must be >= 0 or null")
+        self.refit_growth = check_positive("gp.refit_growth", refit_growth)
+        if self.refit_growth < 1.0:
+            raise FlockConfigError("gp.refit_growth", refit_growth, "must be >= 1")
         self.optimizer, self.iters, self.lr = check_optimizer(optimizer, iters, lr)
+        self.warm_iters = (
+            self.iters if warm_iters is None else check_count("gp.warm_iters", warm_iters)
+        )
         self.offline = bool(offline)
         self.jitter = check_positive("gp.jitter", jitter)
         if self.jitter >= 1e-2:
@@ -145,8 +153,10 @@ class GPLearner:
         self.sample_times: list[float] = []
         self.switch_times: list[float] = []
         self.fit_times: list[float] = []
+        self.fit_at: list[int] = []  # data count at each hyperparameter fit
         self._next_update = self.first_update
         self._m_fitted = 0
+        self._m_hyper = 0  # data count at the last hyperparameter fit
         self._train: tuple[Tensor, Tensor] | None = None
 
     # --------------------------------------------------------------------------- loop API
@@ -177,7 +187,8 @@ class GPLearner:
         m = self.data.m
         if m < 2 or m <= self._m_fitted:
             return False
-        self._refit(self.data.X, self.data.Y)
+        hyper = self._m_hyper == 0 or m >= self.refit_growth * self._m_hyper or self.data.full
+        self._refit(self.data.X, self.data.Y, hyper=hyper)
         self._m_fitted = m
         self.switch_times.append(float(t))
         while self._next_update <= t + 1e-9 * max(1.0, abs(t)):
@@ -217,7 +228,10 @@ class GPLearner:
         return self.fit_times[-1] if self.fit_times else 0.0
 
     # --------------------------------------------------------------------------- fitting
-    def _refit(self, X: Tensor, Y: Tensor) -> None:
+    def _refit(self, X: Tensor, Y: Tensor, hyper: bool = True) -> None:
+        """Switch the data set to (X, Y). With ``hyper``, refit the normalization and the
+        hyperparameters by the marginal likelihood (warm-started); otherwise keep both and
+        only recompute the cached posterior on the new data (a cheap data switch)."""
         m = X.shape[-2]
         if m < 2:
             warnings.warn(
@@ -230,7 +244,10 @@ class GPLearner:
             )
             return
         first = not self.fit_times
-        self.x_norm, self.y_norm = Affine.fit(X), Affine.fit(Y)
+        if self.kind != "exact":
+            hyper = True  # the sparse models' inducing points move with the data
+        if hyper:
+            self.x_norm, self.y_norm = Affine.fit(X), Affine.fit(Y)
         tx = self.x_norm(X).unsqueeze(-3).expand(*self.gp_shape, m, self.input_dim).contiguous()
         ty = self.y_norm(Y).movedim(-1, -2).contiguous()
         if first:
@@ -247,19 +264,22 @@ class GPLearner:
         else:
             self.gp = SVGPModel(initial_inducing(tx, self.inducing), self.kernel)
             set_optimal_variational(self.gp, self.likelihood, tx, ty)
-        devices = [self.device] if self.device.type == "cuda" else []
-        with torch.random.fork_rng(devices=devices):
-            torch.manual_seed(self.seed + len(self.fit_times))
-            seconds = fit_hyperparameters(
-                self.gp,
-                self.likelihood,
-                tx,
-                ty,
-                optimizer=self.optimizer,
-                iters=self.iters,
-                lr=self.lr,
-            )
-        self.fit_times.append(seconds)
+        if hyper:
+            devices = [self.device] if self.device.type == "cuda" else []
+            with torch.random.fork_rng(devices=devices), torch.enable_grad():
+                torch.manual_seed(self.seed + len(self.fit_times))
+                seconds = fit_hyperparameters(
+                    self.gp,
+                    self.likelihood,
+                    tx,
+                    ty,
+                    optimizer=self.optimizer,
+                    iters=self.iters if first else self.warm_iters,
+                    lr=self.lr,
+                )
+            self.fit_times.append(seconds)
+            self.fit_at.append(m)
+            self._m_hyper = m
         self._train = (tx, ty)
         self.posterior = CachedPosterior.from_model(
             self.gp, self.likelihood, self.x_norm, self.y_norm, tx, ty, jitter=self.jitter
@@ -302,6 +322,7 @@ class GPLearner:
             "switch_times": list(self.switch_times),
             "last_switch_time": self.switch_times[-1] if self.switch_times else None,
             "fit_times": list(self.fit_times),
+            "fit_at_m": list(self.fit_at),
             "lengthscale": _nested(raw["lengthscale"]),
             "outputscale": _nested(raw["outputscale"]),
             "noise": _nested(raw["noise"]),

@@ -111,3 +111,34 @@ def test_learned_force_is_accurate(kind):
     vt = 16.0 * torch.rand(B, n, d, generator=gen, dtype=DT) - 8.0
     rmse = float((learner.mean(q, vt) - 300.0 * torch.sin(0.2 * vt)).square().mean().sqrt())
     assert rmse < 15.0, rmse
+
+
+@pytest.mark.parametrize("kernel_name", ["rbf", "matern", "rq"])
+def test_direct_exact_mll_equals_gpytorch(kernel_name):
+    """The direct Cholesky objective equals gpytorch's ExactMarginalLogLikelihood, value and
+    gradient, so the fast fit optimises the same function."""
+    import gpytorch
+
+    from flockgp.gp import kernels as K
+    from flockgp.gp.exact import ExactGPModel, make_kernel
+    from flockgp.gp.fit import exact_mll
+
+    torch.manual_seed(3)
+    shape = torch.Size([2, 3, 2])
+    x = torch.randn(*shape, 15, 2, dtype=torch.float64)
+    y = torch.sin(x.sum(-1)) + 0.1 * torch.randn(*shape, 15, dtype=torch.float64)
+    factory = {"rbf": K.rbf, "matern": K.matern, "rq": K.rq}[kernel_name]
+    kern = make_kernel(factory, shape, 2).double()
+    lik = gpytorch.likelihoods.GaussianLikelihood(batch_shape=shape).double()
+    lik.noise = 0.05 + 0.1 * torch.rand(*shape, 1, dtype=torch.float64)
+    model = ExactGPModel(x, y, lik, kern).double()
+    model.train()
+    lik.train()
+    ref = gpytorch.mlls.ExactMarginalLogLikelihood(lik, model)(model(x), y)
+    ours = exact_mll(model, lik, x, y)
+    torch.testing.assert_close(ours, ref, rtol=1e-10, atol=1e-12)
+    params = [p for p in model.parameters() if p.requires_grad]
+    g_ref = torch.autograd.grad(ref.sum(), params)
+    g_ours = torch.autograd.grad(ours.sum(), params)
+    for a, b in zip(g_ours, g_ref, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-8, atol=1e-10)

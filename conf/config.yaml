@@ -3,7 +3,7 @@
 defaults:
   - graph: tetra
   - disturbance: ${graph}
-  - controller: nominal
+  - controller: learning
   - kernel: rbf
   - gp: exact
   - sim: default

@@ -8,9 +8,9 @@ inputs: velocity     # state = p_i = [q_i, v_i] as in the paper | velocity | pos
 budget: 200          # at most this many points per agent (the data-budget ablation axis)
 inducing: 50         # M, for sgpr / svgp
 noise_std: 1.0       # std of the Gaussian measurement noise added to y_i
-sample_every: 0.05   # [s] between measurements, eq. (for:dataset)
-update_every: 0.1    # [s] between data switches until the budget is full (Assumption 1)
-first_update: 0.1    # [s] of the first switch; null: update_every
+sample_every: 0.025  # [s] between measurements, eq. (for:dataset)
+update_every: 0.05   # [s] between data switches until the budget is full (Assumption 1)
+first_update: 0.05   # [s] of the first switch; null: update_every
 refit_growth: 2.0    # refit hyperparameters (ML) when the data grew by this factor, and on the
                      # full budget; other switches recompute the posterior only (1.0: always)
 optimizer: adam      # adam | lbfgs

@@ -13,6 +13,7 @@ import time
 
 import gpytorch
 import torch
+from linear_operator import to_dense
 from torch import Tensor
 
 from flockgp.errors import FlockConfigError, check_positive
@@ -51,7 +52,7 @@ def exact_mll(model, likelihood, train_x: Tensor, train_y: Tensor) -> Tensor:
     Returns shape (B, n, d); the kernel is evaluated through ``forward`` on plain tensors.
     """
     m = train_y.shape[-1]
-    K = model.covar_module.forward(train_x, train_x)
+    K = to_dense(model.covar_module.forward(train_x, train_x))  # sums/products are operators
     noise = likelihood.noise.unsqueeze(-1)  # (..., 1, 1)
     eye = torch.eye(m, dtype=K.dtype, device=K.device)
     L = torch.linalg.cholesky(K + noise * eye)

@@ -113,7 +113,7 @@ def test_learned_force_is_accurate(kind):
     assert rmse < 15.0, rmse
 
 
-@pytest.mark.parametrize("kernel_name", ["rbf", "matern", "rq"])
+@pytest.mark.parametrize("kernel_name", ["rbf", "matern", "rq", "sum", "product"])
 def test_direct_exact_mll_equals_gpytorch(kernel_name):
     """The direct Cholesky objective equals gpytorch's ExactMarginalLogLikelihood, value and
     gradient, so the fast fit optimises the same function."""
@@ -127,7 +127,15 @@ def test_direct_exact_mll_equals_gpytorch(kernel_name):
     shape = torch.Size([2, 3, 2])
     x = torch.randn(*shape, 15, 2, dtype=torch.float64)
     y = torch.sin(x.sum(-1)) + 0.1 * torch.randn(*shape, 15, dtype=torch.float64)
-    factory = {"rbf": K.rbf, "matern": K.matern, "rq": K.rq}[kernel_name]
+    import functools
+
+    factory = {
+        "rbf": K.rbf,
+        "matern": K.matern,
+        "rq": K.rq,
+        "sum": functools.partial(K.sum_, kernels=[K.rbf, K.matern]),
+        "product": functools.partial(K.product, kernels=[K.rbf, K.rq]),
+    }[kernel_name]
     kern = make_kernel(factory, shape, 2).double()
     lik = gpytorch.likelihoods.GaussianLikelihood(batch_shape=shape).double()
     lik.noise = 0.05 + 0.1 * torch.rand(*shape, 1, dtype=torch.float64)

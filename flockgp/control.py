@@ -113,7 +113,8 @@ class FlockingController:
         dz = self.ops.diff(x)  # (E, B, 2, d): z_k and the relative velocity
         z, dv = dz[:, :, 0], dz[:, :, 1]
         e = (z * z).sum(-1).sub_(self.d2_col)  # eq. (e_k), (E, B)
-        return torch.addcmul(dv.mul_(self.k_v), e.unsqueeze_(-1), z, value=self.k_e)
+        # k_v (dv + (k_e / k_v) e z): no in-place op on a view that autograd needs
+        return torch.addcmul(dv, e.unsqueeze(-1), z, value=self.k_e / self.k_v).mul_(self.k_v)
 
     def feedback(self, x: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
         """-k_v script-L v - k_e R(z)^T e(z) for x (n, B, 2, d) -> (n, B, d).

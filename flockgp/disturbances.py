@@ -125,6 +125,8 @@ class Disturbance:
 
         Always returns a new contiguous tensor, which the caller may update in place.
         """
+        if self._bound is None:
+            self.bind(x.shape[0], x.shape[-1], x.dtype, x.device)
         B = x.shape[1]
         # (n, B, d), always a fresh copy of the constant terms (repeat() is slower)
         f = self._const.expand(self.n, B, self.dim).clone(memory_format=torch.contiguous_format)

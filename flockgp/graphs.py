@@ -276,6 +276,23 @@ def framework(
     return fw.validate(check_rank)
 
 
+def _apexes(P: np.ndarray, rng, jitter: float) -> np.ndarray:
+    """The two points that complete the base P (an edge in 2D, a triangle in 3D) into an
+    equilateral triangle / regular tetrahedron, jittered by N(0, jitter^2)."""
+    dim = P.shape[1]
+    c = P.mean(0)
+    if dim == 2:
+        t = P[1] - P[0]
+        nrm = np.array([-t[1], t[0]]) / np.linalg.norm(t)
+        h = np.sqrt(3.0) / 2.0 * np.linalg.norm(t)
+    else:
+        nrm = np.cross(P[1] - P[0], P[2] - P[0])
+        nrm /= np.linalg.norm(nrm)
+        side = np.mean([np.linalg.norm(P[i] - P[j]) for i, j in ((0, 1), (0, 2), (1, 2))])
+        h = np.sqrt(2.0 / 3.0) * side
+    return np.stack([c + h * nrm, c - h * nrm]) + rng.normal(0, jitter, (2, dim))
+
+
 def henneberg(
     n: int,
     dim: int = 2,
@@ -285,14 +302,20 @@ def henneberg(
     speed: float = 10.0,
     check_rank: bool | str = "auto",
     name: str | None = None,
+    jitter: float = 0.1,
+    candidates: int = 8,
 ) -> Framework:
     """A random minimally rigid framework grown by Henneberg type-I vertex additions.
 
-    Starts from an edge (2D) or a triangle (3D); each new vertex is placed at a random point
-    and joined to its ``dim`` nearest existing vertices, re-drawn if it would be affinely
-    degenerate with them. Each addition keeps |E| = dn - d(d+1)/2 and, at this generic target
-    shape, infinitesimal rigidity, which is the construction's certificate (the dense rank test
-    still runs where d*n <= DENSE_RANK_MAX_DOF). Neighbouring agents sit ~``scale`` apart.
+    Starts from an edge (2D) or a triangle (3D) of side ``scale``. Each new vertex is joined to
+    the ``dim`` vertices of a base, an existing edge (2D) or triangle (3D), and placed near the
+    apex that makes it an equilateral triangle (regular tetrahedron), jittered by
+    ``jitter * scale`` so that the shape is generic. Of ``candidates`` random bases, the apex
+    nearest the centroid that keeps 0.6 * scale from every agent wins, so the flock grows as a
+    compact, well-conditioned patch rather than a floppy chain. Each addition keeps
+    |E| = dn - d(d+1)/2 and, since the apex is off the base's line (plane), infinitesimal
+    rigidity: the construction's certificate (the dense rank test still runs where
+    d*n <= DENSE_RANK_MAX_DOF).
 
     Initial state: positions are the shape perturbed by ``spread * scale`` (Gaussian) and
     velocities are Gaussian with standard deviation ``speed``.
@@ -305,21 +328,45 @@ def henneberg(
     rng = np.random.default_rng(seed)
     pos = np.empty((n, dim))
     base = dim  # 2 vertices + 1 edge in 2D, a triangle in 3D
-    pos[:base] = np.array([[0, 0, 0], [1, 0, 0], [0.5, 0.8, 0.1]])[:base, :dim] * scale
+    start = np.array([[0, 0, 0], [1, 0, 0], [0.5, np.sqrt(3) / 2, 0]]) * scale
+    pos[:base] = start[:base, :dim]
     edges = [(i, j) for i in range(base) for j in range(i + 1, base)]
+    bases = [tuple(range(base))]
+    grid: dict[tuple, list[int]] = {}  # spatial hash of cell size `scale` for the spacing test
+
+    def cell(p):
+        return tuple(np.floor(p / scale).astype(int))
+
+    for i in range(base):
+        grid.setdefault(cell(pos[i]), []).append(i)
+    offsets = np.array(np.meshgrid(*[[-1, 0, 1]] * dim)).reshape(dim, -1).T
+    centroid_sum = pos[:base].sum(0)
     for k in range(base, n):
-        for _ in range(100):
-            centre = pos[rng.integers(k)]
-            p = centre + rng.normal(0, scale, dim)
-            d2 = ((pos[:k] - p) ** 2).sum(1)
-            nb = np.argpartition(d2, dim - 1)[:dim] if k > dim else np.arange(dim)
-            M = p - pos[nb]  # the new rows of R are linearly independent iff det != 0
-            if abs(np.linalg.det(M)) > 1e-3 * np.prod(np.linalg.norm(M, axis=1)):
-                break
-        else:  # pragma: no cover - probability zero
-            raise RuntimeError("henneberg: could not place a generic vertex")
+        centroid = centroid_sum / k
+        best, best_d = None, np.inf
+        tries = 0
+        while best is None:
+            tries += 1
+            if tries > 200:  # pragma: no cover - a patch always has a free side
+                raise RuntimeError("henneberg: could not place a vertex")
+            for b in (bases[j] for j in rng.integers(len(bases), size=candidates)):
+                for p in _apexes(pos[list(b)], rng, jitter * scale):
+                    c0 = np.array(cell(p))
+                    near = [j for o in offsets for j in grid.get(tuple(c0 + o), ())]
+                    if near and np.min(((pos[near] - p) ** 2).sum(1)) < (0.6 * scale) ** 2:
+                        continue
+                    dc = ((p - centroid) ** 2).sum()
+                    if dc < best_d:
+                        best, best_d = (b, p), dc
+        b, p = best
         pos[k] = p
-        edges.extend((int(j), k) for j in nb)
+        centroid_sum += p
+        grid.setdefault(cell(p), []).append(k)
+        edges.extend((int(j), k) for j in b)
+        if dim == 2:
+            bases.extend([(b[0], k), (b[1], k)])
+        else:
+            bases.extend([(b[0], b[1], k), (b[0], b[2], k), (b[1], b[2], k)])
     shape = torch.from_numpy(pos - pos.mean(0))
     e = torch.tensor(edges, dtype=torch.long)
     dist = torch.linalg.vector_norm(relative_positions(shape, e), dim=-1)

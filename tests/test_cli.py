@@ -1,0 +1,223 @@
+"""The Hydra CLI end to end, by subprocess: ``python -m flockgp.run ...`` from a tmp cwd."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+from _helpers import graph_values
+from _reference import disagreement_np, shape_error_np
+from scipy.spatial.distance import pdist
+
+METRIC_KEYS = {
+    "shape_error_final",
+    "velocity_disagreement_final",
+    "lyapunov_final",
+    "mean_velocity_drift",
+    "min_distance",
+    "wall_time_s",
+    "steps_per_s",
+    "diverged",
+}
+PER_AGENT = ("q", "v", "u", "f_true", "f_pred", "f_std")
+
+
+def cli(cwd: Path, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "flockgp.run", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def run_in(tmp: Path, *args: str, **kw) -> tuple[subprocess.CompletedProcess, Path]:
+    out = tmp / "run"
+    return cli(tmp, *args, f"hydra.run.dir={out}", **kw), out
+
+
+def _lst(x) -> str:
+    """A Python list as a Hydra override value."""
+    return json.dumps(x).replace(" ", "")
+
+
+def load_npz(path: Path) -> dict:
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files}
+
+
+# ------------------------------------------------------------------ successful runs
+@pytest.mark.slow
+def test_default_short_run(tmp_path):
+    proc, out = run_in(tmp_path, "sim.T=0.5")
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert METRIC_KEYS <= set(metrics)
+    assert metrics["diverged"] is False
+    assert metrics["graph"] == "tetra" and metrics["disturbance"] == "tetra"
+    assert metrics["wall_time_s"] > 0 and metrics["steps_per_s"] > 0
+
+    tr = load_npz(out / "trajectory.npz")
+    R = 0.5 / 1e-3 / 10 + 1  # default record_every = 10
+    tetra = graph_values("tetra")
+    assert tr["t"].shape == (R,)
+    assert tr["t"][0] == 0.0 and tr["t"][-1] == pytest.approx(0.5)
+    for k in PER_AGENT:
+        assert tr[k].shape == (R, 1, 4, 3), k
+    np.testing.assert_array_equal(tr["edges"], tetra["edges"])
+    assert tr["edges"].shape == (6, 2) and tr["distances"].shape == (6,)
+    np.testing.assert_allclose(tr["distances"], 300.0, rtol=1e-12)
+    np.testing.assert_array_equal(tr["q"][0, 0], tetra["q0"])
+    np.testing.assert_array_equal(tr["v"][0, 0], tetra["v0"])
+
+    # metrics.json agrees with the trajectory it was computed from
+    e = shape_error_np(tr["q"], tr["edges"], tr["distances"])
+    dl = disagreement_np(tr["v"])
+    assert metrics["shape_error_final"] == pytest.approx(e[-1, 0], rel=1e-9)
+    assert metrics["velocity_disagreement_final"] == pytest.approx(dl[-1, 0], rel=1e-9)
+    assert metrics["lyapunov_final"] == pytest.approx(0.5 * e[-1, 0] ** 2 + dl[-1, 0] ** 2)
+    vbar = tr["v"].mean(2)
+    drift = np.linalg.norm(vbar[-1, 0] - vbar[0, 0])
+    assert metrics["mean_velocity_drift"] == pytest.approx(drift, rel=1e-9)
+    assert metrics["min_distance"] == pytest.approx(min(pdist(x[0]).min() for x in tr["q"]))
+
+    pngs = sorted((out / "figures").glob("*.png"))
+    assert pngs, "no figures"
+    for p in pngs:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # nothing written to the cwd outside the run dir
+    assert {p.name for p in tmp_path.iterdir()} == {"run"}
+
+
+def test_batch_option(tmp_path):
+    proc, out = run_in(tmp_path, "sim.batch=3", "sim.T=0.2", "figures=false")
+    assert proc.returncode == 0, proc.stderr
+    tr = load_npz(out / "trajectory.npz")
+    for k in PER_AGENT:
+        assert tr[k].shape == (21, 3, 4, 3), k
+    assert json.loads((out / "metrics.json").read_text())["batch"] == 3
+    # member 0 starts at q0, the others at perturbations of it
+    assert not np.allclose(tr["q"][0, 1], tr["q"][0, 0])
+
+
+# ------------------------------------------------------------------ bad inputs
+K5_MINUS_EDGE = [[i, j] for i in range(5) for j in range(i + 1, 5) if (i, j) != (3, 4)]
+K4 = [[i, j] for i in range(4) for j in range(i + 1, 4)]
+SIX_Q0 = [[0, 0], [300, 0], [0, 300], [300, 300], [150, 500], [900, 900]]
+FOUR_Q0 = [[0, 0], [300, 0], [0, 300], [300, 300]]
+
+BAD = {
+    "not-connected": (
+        [
+            "graph=custom",
+            f"graph.edges={_lst(K5_MINUS_EDGE)}",
+            f"graph.q0={_lst(SIX_Q0)}",
+            f"graph.distances={_lst([300.0] * 9)}",
+        ],
+        "graph.edges",
+        "connected",
+    ),
+    "not-minimally-rigid": (
+        [
+            "graph=custom",
+            f"graph.edges={_lst(K4)}",
+            f"graph.q0={_lst(FOUR_Q0)}",
+            f"graph.distances={_lst([300.0] * 6)}",
+        ],
+        "graph.edges",
+        "minimally rigid",
+    ),
+    "not-infinitesimally-rigid": (
+        ["graph=custom", "graph.distances=null", "graph.shape=[[0,0],[100,0],[200,0]]"],
+        "graph.shape",
+        "infinitesimally rigid",
+    ),
+    "missing-agent": (["graph=custom", "graph.edges=[[0,1],[1,2],[0,3]]"], "graph.edges", "3"),
+    "q0-shape": (["graph=custom", "graph.q0=[[0,0,0],[1,1,1],[2,2,2]]"], "graph.q0", "shape"),
+    "distance-zero": (["graph=custom", "graph.distances=[300,0,300]"], "graph.distances", ""),
+    "dt-zero": (["sim.dt=0"], "sim.dt", ""),
+    "T-negative": (["sim.T=-1"], "sim.T", ""),
+}
+
+
+@pytest.fixture(scope="module")
+def bad_runs(tmp_path_factory):
+    """All bad-input runs, two at a time (each is a short process that fails at startup)."""
+    root = tmp_path_factory.mktemp("bad")
+
+    def go(name):
+        tmp = root / name
+        tmp.mkdir()
+        proc, out = run_in(tmp, *BAD[name][0], timeout=120)
+        return name, (proc, tmp, out)
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        return dict(pool.map(go, BAD))
+
+
+@pytest.mark.slow  # the shared fixture runs all the processes (~10-15 s on 2 cores)
+@pytest.mark.parametrize("name", list(BAD))
+def test_bad_input_fails_cleanly(bad_runs, name):
+    proc, tmp, out = bad_runs[name]
+    _, key, word = BAD[name]
+    assert proc.returncode != 0
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert key in lines[0] and word in lines[0], lines[0]
+    assert "Traceback" not in proc.stderr
+    for artifact in ("metrics.json", "trajectory.npz"):
+        assert not list(tmp.rglob(artifact)), artifact
+
+
+def test_unknown_option(tmp_path):
+    proc, out = run_in(tmp_path, "graph=nope", timeout=120)
+    assert proc.returncode != 0
+    assert "nope" in proc.stderr  # Hydra's own message names the missing option
+    assert not list(tmp_path.rglob("metrics.json"))
+
+
+# ------------------------------------------------------------------ divergence, multirun
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["controller.k_e=1", "controller.k_v=1", "sim.dt=0.05"],
+        ["controller=nominal", "sim.max_state=500", "sim.T=8", "figures=false"],
+    ],
+    ids=["unit-gains", "max_state"],
+)
+def test_diverging_run_keeps_its_records(tmp_path, args):
+    proc, out = run_in(tmp_path, *args)
+    assert proc.returncode != 0
+    assert "diverged" in proc.stderr and "Traceback" not in proc.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["diverged"] is True
+    tr = load_npz(out / "trajectory.npz")
+    assert len(tr["t"]) >= 1 and np.all(np.diff(tr["t"]) > 0)
+    assert tr["t"][-1] <= metrics["diverged_at"] + 1e-9
+    for k in ("q", "v"):
+        assert tr[k].shape[0] == len(tr["t"]) and np.all(np.isfinite(tr[k]))
+    bound = 500.0 if "sim.max_state=500" in args else 1e8
+    assert np.abs(tr["q"]).max() <= bound and np.abs(tr["v"]).max() <= bound
+    assert metrics["t_final"] == pytest.approx(tr["t"][-1])
+
+
+@pytest.mark.slow
+def test_multirun_writes_one_metrics_per_job(tmp_path):
+    sweep = tmp_path / "sweep"
+    proc = cli(tmp_path, "-m", "sim.T=0.2", "graph=triangle,tetra", f"hydra.sweep.dir={sweep}")
+    assert proc.returncode == 0, proc.stderr
+    found = sorted(sweep.rglob("metrics.json"))
+    assert len(found) == 2
+    got = {json.loads(p.read_text())["graph"]: json.loads(p.read_text()) for p in found}
+    assert set(got) == {"triangle", "tetra"}
+    assert got["triangle"]["disturbance"] == "cohesion"  # each job's graph brings its own
+    assert got["tetra"]["disturbance"] == "tetra"
+    for m in got.values():
+        assert m["t_final"] == pytest.approx(0.2)

@@ -1,0 +1,191 @@
+"""Disturbances f_i(q_i, v_i): the yaml sets against the paper's closed forms (section 5)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from _helpers import CONF, disturbance_agents, load_disturbance
+from _reference import PAPER_DISTURBANCES
+
+from flockgp.control import from_agent_major, to_agent_major
+from flockgp.disturbances import Disturbance
+from flockgp.errors import FlockConfigError
+
+
+def _state(rng, B, n, d, v_scale=150.0):
+    q = rng.normal(0.0, 300.0, (B, n, d))
+    v = rng.normal(0.0, v_scale, (B, n, d))
+    return q, v
+
+
+@pytest.mark.parametrize("name", list(PAPER_DISTURBANCES))
+def test_paper_disturbance_matches_closed_form(name, rng):
+    ref, _, n, d = PAPER_DISTURBANCES[name]
+    dist = load_disturbance(name)
+    assert isinstance(dist, Disturbance)
+    assert dist.name == name
+    q, v = _state(rng, 5, n, d)
+    f = dist(torch.from_numpy(q), torch.from_numpy(v))
+    assert f.shape == (5, n, d) and f.dtype == torch.float64
+    np.testing.assert_allclose(f.numpy(), ref(v), rtol=1e-12, atol=1e-10)
+
+
+@pytest.mark.parametrize("name", list(PAPER_DISTURBANCES))
+def test_paper_disturbance_from_state(name, rng):
+    """The loop's entry point, on the stacked state, agrees with the closed form."""
+    ref, _, n, d = PAPER_DISTURBANCES[name]
+    dist = load_disturbance(name).bind(n, d)
+    q, v = _state(rng, 3, n, d)
+    x = to_agent_major(torch.from_numpy(q), torch.from_numpy(v))
+    f = dist.from_state(x)
+    fq, _ = from_agent_major(torch.stack((f, f), 2))  # same layout as q
+    np.testing.assert_allclose(fq.numpy(), ref(v), rtol=1e-12, atol=1e-10)
+
+
+@pytest.mark.parametrize("name", list(PAPER_DISTURBANCES))
+def test_paper_disturbance_ignores_positions(name, rng):
+    """The paper's forces are f_i(v_i): moving the agents changes nothing."""
+    _, _, n, d = PAPER_DISTURBANCES[name]
+    dist = load_disturbance(name)
+    q, v = _state(rng, 2, n, d)
+    f1 = dist(torch.from_numpy(q), torch.from_numpy(v))
+    f2 = dist(torch.from_numpy(q + rng.normal(0, 500, q.shape)), torch.from_numpy(v))
+    torch.testing.assert_close(f1, f2, rtol=0, atol=0)
+
+
+def test_tetra_example_values():
+    """f_1 = [300 sin(0.2 v_1y), 300 cos(0.2 v_1x), 10] at a hand-picked velocity."""
+    dist = load_disturbance("tetra")
+    v = torch.zeros(1, 4, 3, dtype=torch.float64)
+    v[0, 0] = torch.tensor([5.0, 2.5, -7.0])
+    v[0, 2] = torch.tensor([1.0, -10.0, 3.0])
+    f = dist(torch.zeros_like(v), v)[0].numpy()
+    np.testing.assert_allclose(f[0], [300 * np.sin(0.5), 300 * np.cos(1.0), 10.0], rtol=1e-14)
+    np.testing.assert_allclose(f[2], [300 * np.sin(-2.0), -200.0, 300 * np.sin(-2.0)], rtol=1e-14)
+    np.testing.assert_array_equal(f[1], 0.0)
+    np.testing.assert_array_equal(f[3], 0.0)
+
+
+@pytest.mark.parametrize(
+    "option,same_as",
+    [("triangle", "cohesion"), ("none", None), ("custom", None), ("henneberg", None)],
+)
+def test_graph_named_disturbances(option, same_as, rng):
+    dist = load_disturbance(option)
+    n = 3 if option != "henneberg" else 20
+    q, v = _state(rng, 4, n, 2)
+    f = dist(torch.from_numpy(q), torch.from_numpy(v)).numpy()
+    want = np.zeros_like(v) if same_as is None else PAPER_DISTURBANCES[same_as][0](v)
+    np.testing.assert_allclose(f, want, rtol=1e-12, atol=1e-10)
+
+
+def test_every_disturbance_file_is_covered():
+    files = {p.stem for p in (CONF / "disturbance").glob("*.yaml")}
+    assert files == set(PAPER_DISTURBANCES) | {"triangle", "none", "custom", "henneberg"}
+
+
+@pytest.mark.parametrize("name", list(PAPER_DISTURBANCES))
+def test_disturbed_agents(name):
+    ref, _, n, d = PAPER_DISTURBANCES[name]
+    dist = load_disturbance(name)
+    f = ref(np.full((1, n, d), 3.0))
+    hit = sorted(int(i) for i in np.flatnonzero(np.abs(f[0]).sum(-1) > 0))
+    assert dist.disturbed_agents == hit
+    assert sorted(disturbance_agents(name)) == [i + 1 for i in hit]
+
+
+# ------------------------------------------------------------------ term kinds
+def test_const_drag_and_position_terms(rng):
+    dist = Disturbance(
+        {
+            1: {
+                "x": [{"drag": 2.0}, {"const": 5.0}],
+                "y": {"fn": "cos", "of": "q_x", "amp": 3.0, "freq": 0.5, "offset": 1.0},
+            },
+            2: {"y": [{"drag": 0.5}, {"fn": "sin", "of": "v_x", "amp": -4.0, "freq": 0.1}]},
+            3: {"x": [{"fn": "sin", "of": "q_y"}, {"fn": "sin", "of": "q_y"}]},  # defaults 1, 1
+        }
+    )
+    q, v = _state(rng, 6, 4, 2)
+    f = dist(torch.from_numpy(q), torch.from_numpy(v)).numpy()
+    want = np.zeros_like(v)
+    want[:, 0, 0] = -2.0 * v[:, 0, 0] + 5.0
+    want[:, 0, 1] = 3.0 * np.cos(0.5 * q[:, 0, 0]) + 1.0
+    want[:, 1, 1] = -0.5 * v[:, 1, 1] - 4.0 * np.sin(0.1 * v[:, 1, 0])
+    want[:, 2, 0] = 2.0 * np.sin(q[:, 2, 1])
+    np.testing.assert_allclose(f, want, rtol=1e-12, atol=1e-10)
+
+
+def test_3d_terms_on_z(rng):
+    dist = Disturbance({2: {"z": [{"fn": "sin", "of": "v_z", "amp": 7.0, "freq": 0.3}]}})
+    q, v = _state(rng, 2, 3, 3)
+    f = dist(torch.from_numpy(q), torch.from_numpy(v)).numpy()
+    want = np.zeros_like(v)
+    want[:, 1, 2] = 7.0 * np.sin(0.3 * v[:, 1, 2])
+    np.testing.assert_allclose(f, want, rtol=1e-12, atol=1e-12)
+
+
+def test_empty_disturbance_is_zero(rng):
+    q, v = _state(rng, 3, 5, 3)
+    f = Disturbance().__call__(torch.from_numpy(q), torch.from_numpy(v))
+    assert f.shape == (3, 5, 3)
+    assert float(f.abs().max()) == 0.0
+
+
+def test_float32_binding(rng):
+    ref = PAPER_DISTURBANCES["tetra"][0]
+    q, v = _state(rng, 2, 4, 3, v_scale=10.0)
+    dist = load_disturbance("tetra").bind(4, 3, dtype=torch.float32)
+    f = dist(torch.from_numpy(q).float(), torch.from_numpy(v).float())
+    assert f.dtype == torch.float32
+    np.testing.assert_allclose(f.numpy(), ref(v), rtol=1e-4, atol=1e-3)
+
+
+def test_rebinds_to_a_new_size(rng):
+    """A disturbance bound for 4 agents still evaluates correctly on 6."""
+    dist = load_disturbance("six").bind(6, 2)
+    q, v = _state(rng, 2, 6, 2)
+    np.testing.assert_allclose(
+        dist(torch.from_numpy(q), torch.from_numpy(v)).numpy(),
+        PAPER_DISTURBANCES["six"][0](v),
+        rtol=1e-12,
+        atol=1e-10,
+    )
+    bigger = load_disturbance("six")
+    q, v = _state(rng, 2, 9, 2)
+    f = bigger(torch.from_numpy(q), torch.from_numpy(v)).numpy()
+    np.testing.assert_allclose(f[:, :6], PAPER_DISTURBANCES["six"][0](v[:, :6]), atol=1e-10)
+    np.testing.assert_array_equal(f[:, 6:], 0.0)
+
+
+@pytest.mark.parametrize(
+    "agents,n,dim,key",
+    [
+        ({0: {"x": [{"const": 1.0}]}}, 3, 2, "disturbance.agents.0"),
+        ({4: {"x": [{"const": 1.0}]}}, 3, 2, "disturbance.agents.4"),
+        ({1: {"z": [{"const": 1.0}]}}, 3, 2, "disturbance.agents.1.z"),
+        ({1: {"w": [{"const": 1.0}]}}, 3, 3, "disturbance.agents.1.w"),
+        ({1: {"x": [{"fn": "tan", "of": "v_x"}]}}, 3, 2, "disturbance.agents.1.x"),
+        ({1: {"x": [{"amp": 3.0}]}}, 3, 2, "disturbance.agents.1.x"),
+        ({1: {"x": [{"fn": "sin", "of": "v_w"}]}}, 3, 2, "disturbance.agents.1.x.of"),
+        ({1: {"x": [{"fn": "sin", "of": "v_z"}]}}, 3, 2, "disturbance.agents.1.x.of"),
+        ({1: {"x": [{"fn": "sin"}]}}, 3, 2, "disturbance.agents.1.x.of"),
+    ],
+    ids=[
+        "agent-0",
+        "agent-beyond-n",
+        "axis-z-in-2d",
+        "axis-w",
+        "fn-tan",
+        "no-kind",
+        "of-v_w",
+        "of-v_z-in-2d",
+        "of-missing",
+    ],
+)
+def test_bad_terms_raise(agents, n, dim, key):
+    with pytest.raises(FlockConfigError) as info:
+        Disturbance(agents).bind(n, dim)
+    assert info.value.key == key
+    assert str(info.value).startswith(key)

@@ -1,0 +1,373 @@
+"""Frameworks and rigidity (paper, section 2) against autograd, dense numpy and PyRigi."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import torch
+from _helpers import BUILTIN_GRAPHS, builtin_graph, graph_values
+from _reference import incidence_np, laplacian_np, rigidity_np
+from pyrigi import Framework as RFramework
+from pyrigi import Graph as RGraph
+
+from flockgp.control import EdgeOperator
+from flockgp.errors import FlockConfigError
+from flockgp.graphs import (
+    distance_map,
+    framework,
+    henneberg,
+    incidence,
+    is_connected,
+    laplacian,
+    relative_positions,
+    required_rank,
+    rigidity_matrix,
+    rigidity_rank,
+    squared_distance_error,
+)
+
+RFramework.silence_numerical_coord_warns = True
+
+#: Graphs for the algebraic identities: the built-ins and a few Henneberg graphs.
+GRAPH_CASES = list(BUILTIN_GRAPHS) + ["hb2d-7", "hb3d-9", "hb2d-40"]
+
+
+def make_graph(label: str):
+    if label.startswith("hb"):
+        dim, n = int(label[2]), int(label.split("-")[1])
+        return henneberg(n, dim, seed=3)
+    return builtin_graph(label)
+
+
+@pytest.fixture(params=GRAPH_CASES)
+def graph(request):
+    return make_graph(request.param)
+
+
+# ------------------------------------------------------------------ algebra of section 2
+def test_rigidity_matrix_is_half_jacobian_of_distance_map(graph, rng):
+    """R(z) = 1/2 d ell_G / d q at random configurations (autograd Jacobian)."""
+    n, d = graph.n, graph.dim
+    for _ in range(3):
+        q = torch.from_numpy(rng.normal(0.0, 100.0, (n, d)))
+        jac = torch.autograd.functional.jacobian(
+            lambda x: distance_map(x.reshape(n, d), graph.edges), q.reshape(-1)
+        )
+        R = rigidity_matrix(q, graph.edges)
+        assert R.shape == (graph.num_edges, n * d)
+        torch.testing.assert_close(R, 0.5 * jac, rtol=1e-12, atol=1e-9)
+
+
+def test_rigidity_matrix_dense_and_batched(graph, rng):
+    """R(z) = D(z)^T (B (x) I_d)^T with D = blockdiag(z_k); batched R equals per-member R."""
+    n, d, E = graph.n, graph.dim, graph.num_edges
+    edges = graph.edges.numpy()
+    q = rng.normal(0.0, 100.0, (4, n, d))
+    Bbar = np.kron(incidence_np(edges, n), np.eye(d))  # (nd, Ed)
+    R = rigidity_matrix(torch.from_numpy(q), graph.edges).numpy()
+    assert R.shape == (4, E, n * d)
+    for b in range(4):
+        z = (Bbar.T @ q[b].reshape(-1)).reshape(E, d)
+        D = np.zeros((E * d, E))
+        for k in range(E):
+            D[k * d : (k + 1) * d, k] = z[k]
+        np.testing.assert_allclose(R[b], D.T @ Bbar.T, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(R[b], rigidity_np(q[b], edges), rtol=1e-12, atol=1e-9)
+
+
+def test_incidence_sign_convention():
+    edges = np.array([[0, 1], [2, 1], [3, 0], [1, 3]])
+    B = incidence(edges, 4).numpy()
+    expected = np.array(
+        [
+            [1, 0, -1, 0],
+            [-1, -1, 0, 1],
+            [0, 1, 0, 0],
+            [0, 0, 1, -1],
+        ],
+        dtype=float,
+    )
+    np.testing.assert_array_equal(B, expected)
+    np.testing.assert_array_equal(B.sum(0), np.zeros(4))
+
+
+def test_incidence_and_laplacian_against_hand_built(graph):
+    n, edges = graph.n, graph.edges.numpy()
+    np.testing.assert_array_equal(incidence(graph.edges, n).numpy(), incidence_np(edges, n))
+    np.testing.assert_array_equal(laplacian(graph.edges, n).numpy(), laplacian_np(edges, n))
+    np.testing.assert_array_equal(graph.laplacian().numpy(), laplacian_np(edges, n))
+    np.testing.assert_array_equal(graph.incidence().numpy(), incidence_np(edges, n))
+    B = incidence(graph.edges, n)
+    np.testing.assert_array_equal((B @ B.T).numpy(), laplacian_np(edges, n))  # L = B B^T
+
+
+def test_relative_positions_and_script_laplacian(graph, rng):
+    """z = (B (x) I)^T q, and script-L v = (L (x) I_d) v through the edge operator.
+
+    The edge operator works on agent-major tensors (n, B, d) -> (E, B, d) and back.
+    """
+    n, d, E = graph.n, graph.dim, graph.num_edges
+    edges = graph.edges.numpy()
+    Bbar = np.kron(incidence_np(edges, n), np.eye(d))
+    Lbar = np.kron(laplacian_np(edges, n), np.eye(d))
+    q = rng.normal(0.0, 50.0, (3, n, d))
+    v = rng.normal(0.0, 5.0, (3, n, d))
+    ops = EdgeOperator(graph.edges, n)
+    z = relative_positions(torch.from_numpy(q), graph.edges).numpy()
+    v_am = torch.from_numpy(v.transpose(1, 0, 2).copy())  # (n, B, d)
+    zv = ops.diff(v_am).numpy().transpose(1, 0, 2)
+    Lv = ops.apply(ops.diff(v_am)).numpy().transpose(1, 0, 2)
+    for b in range(3):
+        np.testing.assert_allclose(z[b].reshape(-1), Bbar.T @ q[b].reshape(-1), rtol=1e-13)
+        np.testing.assert_allclose(zv[b].reshape(-1), Bbar.T @ v[b].reshape(-1), rtol=1e-13)
+        np.testing.assert_allclose(
+            Lv[b].reshape(-1), Lbar @ v[b].reshape(-1), rtol=1e-12, atol=1e-10
+        )
+    w = rng.normal(size=(3, E, d))
+    Bw = ops.apply(torch.from_numpy(w.transpose(1, 0, 2).copy())).numpy().transpose(1, 0, 2)
+    for b in range(3):
+        np.testing.assert_allclose(Bw[b].reshape(-1), Bbar @ w[b].reshape(-1), atol=1e-12)
+
+
+def test_squared_distance_error_by_hand(graph, rng):
+    q = rng.normal(0.0, 200.0, (2, graph.n, graph.dim))
+    e = squared_distance_error(torch.from_numpy(q), graph.edges, graph.distances).numpy()
+    dist = graph.distances.numpy()
+    for b in range(2):
+        for k, (i, j) in enumerate(graph.edges.numpy()):
+            want = np.sum((q[b, i] - q[b, j]) ** 2) - dist[k] ** 2
+            assert e[b, k] == pytest.approx(want, rel=1e-12, abs=1e-8)
+
+
+def test_distances_come_from_the_shape(graph):
+    """d_k = |shape_i - shape_j| and e = 0 at the target shape."""
+    shape = graph.shape.numpy()
+    for k, (i, j) in enumerate(graph.edges.numpy()):
+        assert float(graph.distances[k]) == pytest.approx(np.linalg.norm(shape[i] - shape[j]))
+    e = squared_distance_error(graph.shape, graph.edges, graph.distances)
+    assert float(e.abs().max()) < 1e-8 * float(graph.distances.max()) ** 2
+
+
+@pytest.mark.parametrize(
+    "n,dim,want", [(2, 2, 1), (3, 2, 3), (4, 2, 5), (10, 2, 17), (3, 3, 3), (4, 3, 6), (10, 3, 24)]
+)
+def test_required_rank(n, dim, want):
+    assert required_rank(n, dim) == want
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_is_connected_against_bfs(seed):
+    rng = np.random.default_rng(seed)
+    n = 9
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+    pick = rng.choice(len(pairs), size=7 + seed, replace=False)
+    edges = np.array([pairs[p] for p in pick])
+    seen, stack = {0}, [0]
+    while stack:  # breadth-first search, by hand
+        a = stack.pop()
+        for i, j in edges:
+            for x, y in ((i, j), (j, i)):
+                if x == a and y not in seen:
+                    seen.add(y)
+                    stack.append(y)
+    assert is_connected(edges, n) == (len(seen) == n)
+
+
+# ------------------------------------------------------------------ built-in graphs
+def _pyrigi(edges, positions=None, n=None):
+    G = RGraph([tuple(map(int, e)) for e in edges])
+    if n is not None:
+        G.add_nodes_from(range(n))
+    if positions is None:
+        return G, None
+    return G, RFramework(G, {i: list(map(float, p)) for i, p in enumerate(positions)})
+
+
+@pytest.mark.parametrize("label", ["triangle", "six", "tetra"])
+def test_builtin_graphs_rigid_by_pyrigi(label):
+    fw = builtin_graph(label)
+    G, F = _pyrigi(fw.edges.numpy(), fw.shape.numpy())
+    assert G.is_min_rigid(dim=fw.dim)
+    assert F.is_inf_rigid(numerical=True)
+    assert F.is_min_inf_rigid(numerical=True)
+    assert rigidity_rank(fw.shape, fw.edges) == required_rank(fw.n, fw.dim)
+    assert fw.num_edges == fw.dim * fw.n - fw.dim * (fw.dim + 1) // 2
+
+
+def test_builtin_initial_positions_are_the_papers():
+    """Sec. 5.2 and 5.3 give the 6-agent and tetrahedron initial positions."""
+    six = builtin_graph("six").q0.numpy()
+    np.testing.assert_array_equal(
+        six, [[450, 200], [510, 100], [590, 300], [450, 0], [250, 650], [265, 400]]
+    )
+    tetra = builtin_graph("tetra").q0.numpy()
+    np.testing.assert_array_equal(tetra, [[100, 0, 0], [0, 0, 200], [0, -300, 0], [100, 0, -300]])
+    assert builtin_graph("triangle").n == 3
+
+
+# ------------------------------------------------------------------ Henneberg graphs
+HB_SIZES = [(n, d) for d in (2, 3) for n in (d + 1, 5, 8, 12, 50, 200)]
+
+
+@pytest.mark.parametrize("n,dim", HB_SIZES, ids=[f"{d}d-n{n}" for n, d in HB_SIZES])
+def test_henneberg_counts_and_rank(n, dim, single_thread):
+    fw = henneberg(n, dim, seed=n + dim)
+    need = dim * n - dim * (dim + 1) // 2
+    edges = fw.edges.numpy()
+    assert fw.q0.shape == (n, dim) and fw.v0.shape == (n, dim) and fw.shape.shape == (n, dim)
+    assert edges.shape == (need, 2)
+    assert edges.min() >= 0 and edges.max() < n
+    assert len({tuple(sorted(e)) for e in edges.tolist()}) == need  # no duplicates
+    assert all(i != j for i, j in edges)
+    R = rigidity_np(fw.shape.numpy(), edges)
+    assert np.linalg.matrix_rank(R) == need  # full row rank at the target shape
+    assert bool(torch.all(fw.distances > 0))
+
+
+@pytest.mark.parametrize("n,dim", [(n, d) for n, d in HB_SIZES if n <= 12])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_henneberg_rigid_by_pyrigi(n, dim, seed):
+    """PyRigi: the framework at its target shape is minimally infinitesimally rigid, and the
+    graph is generically minimally rigid (PyRigi's randomized 3D test is only run on n <= 8,
+    it takes tens of seconds beyond)."""
+    fw = henneberg(n, dim, seed=seed)
+    G, F = _pyrigi(fw.edges.numpy(), fw.shape.numpy())
+    assert F.is_inf_rigid(numerical=True)
+    assert F.is_min_inf_rigid(numerical=True)
+    if dim == 2 or n <= 8:
+        assert G.is_min_rigid(dim=dim, algorithm="default" if dim == 2 else "randomized")
+
+
+@pytest.mark.parametrize("bad", [{"n": 2, "dim": 2}, {"n": 3, "dim": 3}, {"n": 5, "dim": 4}])
+def test_henneberg_bad_arguments(bad):
+    with pytest.raises(FlockConfigError):
+        henneberg(**bad)
+
+
+# ------------------------------------------------------------------ rank checks and errors
+def _framework(**kw):
+    base = graph_values("custom")  # 2D triangle, distances 300
+    base.update(kw)
+    return framework(**base)
+
+
+def _expect_error(key: str, **kw):
+    with pytest.raises(FlockConfigError) as info:
+        _framework(**kw)
+    assert info.value.key == key
+    assert str(info.value).startswith(key + "=")
+    return info.value
+
+
+def test_custom_default_is_valid():
+    fw = _framework()
+    assert (fw.n, fw.dim, fw.num_edges) == (3, 2, 3)
+
+
+def test_four_cycle_is_flexible():
+    """A 4-cycle in 2D is flexible: rank 4 < 5, PyRigi agrees, and framework() rejects it."""
+    edges = [[0, 1], [1, 2], [2, 3], [3, 0]]
+    square = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]
+    G, F = _pyrigi(edges, square)
+    assert not G.is_rigid(dim=2) and not F.is_inf_rigid(numerical=True)
+    assert rigidity_rank(torch.tensor(square, dtype=torch.float64), torch.tensor(edges)) == 4
+    assert required_rank(4, 2) == 5
+    err = _expect_error("graph.edges", edges=edges, q0=square, distances=None, shape=square)
+    assert "minimally rigid" in err.why
+
+
+def test_collinear_triangle_is_not_infinitesimally_rigid():
+    shape = [[0.0, 0.0], [100.0, 0.0], [200.0, 0.0]]
+    _, F = _pyrigi([[0, 1], [1, 2], [0, 2]], shape)
+    assert not F.is_inf_rigid(numerical=True)
+    err = _expect_error("graph.shape", shape=shape, distances=None)
+    assert "infinitesimally rigid" in err.why
+
+
+def test_degenerate_3d_shape_is_not_infinitesimally_rigid():
+    """K4 with a planar target shape in 3D: rank 5 < 6."""
+    shape = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]]
+    edges = [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]]
+    _, F = _pyrigi(edges, shape)
+    assert not F.is_inf_rigid(numerical=True)
+    with pytest.raises(FlockConfigError) as info:
+        framework(q0=shape, edges=edges, dim=3, shape=shape)
+    assert info.value.key == "graph.shape"
+
+
+@pytest.mark.parametrize(
+    "edges,n",
+    [
+        ([[0, 1], [1, 2]], 3),  # a path: too few
+        ([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]], 4),  # K4 in 2D: too many
+    ],
+    ids=["too-few", "too-many"],
+)
+def test_wrong_edge_count(edges, n, rng):
+    q0 = rng.normal(0, 100, (n, 2)).tolist()
+    err = _expect_error("graph.edges", edges=edges, q0=q0, distances=[300.0] * len(edges))
+    assert "minimally rigid" in err.why
+    G, _ = _pyrigi(edges, n=n)
+    assert not G.is_min_rigid(dim=2)
+
+
+def test_disconnected_graph(rng):
+    """K5 minus one edge plus an isolated agent: 9 = 2n-3 edges but not connected."""
+    edges = [[i, j] for i in range(5) for j in range(i + 1, 5) if (i, j) != (3, 4)]
+    assert len(edges) == 2 * 6 - 3
+    q0 = rng.normal(0, 100, (6, 2)).tolist()
+    err = _expect_error("graph.edges", edges=edges, q0=q0, distances=[300.0] * 9)
+    assert "connected" in err.why
+
+
+def test_generic_rank_check_without_shape():
+    """With distances only, rigidity is tested at a generic q: the 2D triangle passes."""
+    fw = _framework(distances=[300.0, 250.0, 200.0])
+    assert fw.shape is None
+    np.testing.assert_array_equal(fw.distances.numpy(), [300.0, 250.0, 200.0])
+
+
+@pytest.mark.parametrize(
+    "kw,key",
+    [
+        ({"edges": [[0, 1], [1, 2], [0, 3]]}, "graph.edges"),  # agent 3 does not exist
+        ({"edges": [[0, 1], [1, 2], [-1, 2]]}, "graph.edges"),
+        ({"edges": [[0, 1], [1, 1], [0, 2]]}, "graph.edges"),  # self-loop
+        ({"edges": [[0, 1], [1, 0], [0, 2]]}, "graph.edges"),  # duplicate
+        ({"edges": [[0, 1, 2]]}, "graph.edges"),
+        ({"q0": [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [2.0, 0.0, 1.0]]}, "graph.q0"),  # dim 2
+        ({"q0": [[0.0, 0.0], [1.0, 1.0], [2.0]]}, "graph.q0"),  # ragged
+        ({"q0": [0.0, 1.0, 2.0]}, "graph.q0"),
+        ({"q0": [[0.0, 0.0], [1.0, float("nan")], [2.0, 0.0]]}, "graph.q0"),
+        ({"v0": [[0.0, 0.0], [1.0, 1.0]]}, "graph.v0"),
+        ({"distances": None, "shape": [[0.0, 0.0], [1.0, 0.0]]}, "graph.shape"),
+        ({"distances": [300.0, 0.0, 300.0]}, "graph.distances"),
+        ({"distances": [300.0, -5.0, 300.0]}, "graph.distances"),
+        ({"distances": [300.0, float("nan"), 300.0]}, "graph.distances"),
+        ({"distances": [300.0, 300.0]}, "graph.distances"),
+        ({"distances": None}, "graph.distances"),
+        ({"shape": [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]}, "graph.distances"),  # both given
+        ({"dim": None, "q0": [[0.0] * 4, [1.0] * 4, [2.0, 0.0, 1.0, 3.0]]}, "graph.dim"),
+    ],
+    ids=lambda x: x if isinstance(x, str) else "-".join(x),
+)
+def test_bad_input_names_the_key(kw, key):
+    _expect_error(key, **kw)
+
+
+def test_zero_length_edge_in_shape_is_rejected():
+    """Two agents at the same target point give d_k = 0."""
+    _expect_error("graph.distances", distances=None, shape=[[0.0, 0.0], [0.0, 0.0], [1.0, 1.0]])
+
+
+def test_large_framework_without_certificate_warns(single_thread):
+    """Above the dense-test size, an uncertified framework warns that rank was not checked."""
+    fw = henneberg(760, 2, seed=0, check_rank=False)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        framework(
+            q0=fw.q0.tolist(), edges=fw.edges.tolist(), distances=fw.distances.tolist(), dim=2
+        )
+    assert any("not checked" in str(w.message) for w in caught)

@@ -1,0 +1,178 @@
+"""Metrics against hand computations (numpy, scipy.spatial.distance.pdist)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from _helpers import builtin_graph
+from _reference import disagreement_np, shape_error_np
+from scipy.spatial.distance import pdist
+
+from flockgp import metrics
+from flockgp.simulate import SimResult
+
+
+@pytest.fixture(params=["triangle", "tetra", "six"])
+def traj(request, rng):
+    """A synthetic run: R records of a batch of B flocks around the target shape."""
+    fw = builtin_graph(request.param)
+    R, B = 7, 3
+    q = fw.shape.numpy() + rng.normal(0.0, 40.0, (R, B, fw.n, fw.dim))
+    v = rng.normal(2.0, 5.0, (R, B, fw.n, fw.dim))
+    return fw, q, v
+
+
+def test_shape_error_and_disagreement(traj):
+    fw, q, v = traj
+    e = metrics.shape_error(torch.from_numpy(q), fw.edges, fw.distances).numpy()
+    np.testing.assert_allclose(e, shape_error_np(q, fw.edges.numpy(), fw.distances.numpy()))
+    dl = metrics.velocity_disagreement(torch.from_numpy(v)).numpy()
+    np.testing.assert_allclose(dl, disagreement_np(v), rtol=1e-13)
+    assert e.shape == dl.shape == q.shape[:2]
+
+
+def test_lyapunov_by_hand(traj):
+    """V = 1/2 |e|^2 + |delta|^2, eq. (V), written out per record and member."""
+    fw, q, v = traj
+    V = metrics.lyapunov(torch.from_numpy(q), torch.from_numpy(v), fw.edges, fw.distances)
+    R, B = q.shape[:2]
+    for r in range(R):
+        for b in range(B):
+            e = [
+                np.sum((q[r, b, i] - q[r, b, j]) ** 2) - dk**2
+                for (i, j), dk in zip(fw.edges.numpy(), fw.distances.numpy(), strict=True)
+            ]
+            vbar = v[r, b].mean(0)
+            want = 0.5 * np.sum(np.square(e)) + np.sum((v[r, b] - vbar) ** 2)
+            assert float(V[r, b]) == pytest.approx(want, rel=1e-12)
+
+
+def test_mean_velocity_and_neighbour_distance(traj):
+    fw, q, v = traj
+    mv = metrics.mean_velocity(torch.from_numpy(v)).numpy()
+    np.testing.assert_allclose(mv, v.sum(-2) / fw.n, rtol=1e-13)
+    md = metrics.mean_neighbour_distance(torch.from_numpy(q), fw.edges).numpy()
+    E = fw.edges.numpy()
+    want = np.linalg.norm(q[..., E[:, 0], :] - q[..., E[:, 1], :], axis=-1).mean(-1)
+    np.testing.assert_allclose(md, want, rtol=1e-13)
+
+
+def test_min_pairwise_distance_vs_pdist(traj):
+    fw, q, _ = traj
+    got, scope = metrics.min_pairwise_distance(torch.from_numpy(q), fw.edges)
+    assert scope == "all_pairs"
+    want = [min(pdist(q[r, b]).min() for r in range(q.shape[0])) for b in range(q.shape[1])]
+    np.testing.assert_allclose(got.numpy(), want, rtol=1e-10)
+
+
+def test_min_pairwise_distance_finds_a_close_non_neighbour(rng):
+    """Two agents that share no edge still count (all pairs, not edges)."""
+    fw = builtin_graph("six")
+    q = np.tile(fw.shape.numpy(), (2, 1, 1, 1))
+    q[1, 0, 4] = q[1, 0, 1] + [0.5, 0.0]  # agents 2 and 5 (no edge between them)
+    got, _ = metrics.min_pairwise_distance(torch.from_numpy(q), fw.edges)
+    assert float(got[0]) == pytest.approx(0.5, rel=1e-9)
+
+
+def test_min_pairwise_distance_over_edges_for_large_flocks(rng):
+    n = metrics.ALL_PAIRS_MAX_N + 1
+    q = rng.normal(0.0, 1000.0, (2, 1, n, 2))
+    edges = torch.tensor([[i, i + 1] for i in range(n - 1)])
+    got, scope = metrics.min_pairwise_distance(torch.from_numpy(q), edges)
+    assert scope == "edges"
+    want = np.linalg.norm(q[:, 0, :-1] - q[:, 0, 1:], axis=-1).min()
+    assert float(got[0]) == pytest.approx(want, rel=1e-12)
+
+
+def test_settling_time_on_synthetic_series():
+    t = torch.arange(0, 10.01, 0.1, dtype=torch.float64)
+    decay = torch.exp(-t)  # <= 1e-3 from t = ln(1000) = 6.908 on: first record 7.0
+    bump = decay.clone()
+    bump[75] = 0.5  # back above tol at t = 7.5: settles at 7.6
+    never = torch.full_like(t, 0.5)
+    always = torch.full_like(t, 1e-4)
+    late = torch.where(t < 9.95, 1.0, 1e-4)  # only the last record is below: settles at 10.0
+    ends_above = decay.clone()
+    ends_above[-1] = 1.0
+    V = torch.stack([decay, bump, never, always, late, ends_above], 1)
+    s = metrics.settling_time(t, V, 1e-3).numpy()
+    assert s[0] == pytest.approx(7.0)
+    assert s[1] == pytest.approx(7.6)
+    assert math.isnan(s[2])
+    assert s[3] == pytest.approx(0.0)
+    assert s[4] == pytest.approx(10.0)
+    assert math.isnan(s[5])
+
+
+def test_force_rmse_over_second_half(rng):
+    t = torch.linspace(0.0, 4.0, 9, dtype=torch.float64)
+    f_true = rng.normal(0.0, 100.0, (9, 2, 3, 2))
+    f_true[:, :, 1] = 0.0  # agent 2 undisturbed
+    f_pred = f_true + rng.normal(0.0, 3.0, f_true.shape)
+    out = metrics.force_rmse(torch.from_numpy(f_true), torch.from_numpy(f_pred), t)
+    half = t.numpy() >= 2.0
+    err = (f_true - f_pred)[half]
+    assert out["force_rmse"] == pytest.approx(np.sqrt(np.mean(err**2)))
+    assert out["force_rms"] == pytest.approx(np.sqrt(np.mean(f_true[half] ** 2)))
+    dis = [0, 2]
+    assert out["force_rmse_disturbed"] == pytest.approx(np.sqrt(np.mean(err[:, :, dis] ** 2)))
+    assert out["force_rms_disturbed"] == pytest.approx(
+        np.sqrt(np.mean(f_true[half][:, :, dis] ** 2))
+    )
+
+
+def _result(fw, q, v, t):
+    z = torch.zeros_like(torch.from_numpy(q))
+    return SimResult(
+        t=t,
+        q=torch.from_numpy(q),
+        v=torch.from_numpy(v),
+        u=z,
+        f_true=z,
+        f_pred=z,
+        f_std=z,
+        framework=fw,
+        controller="nominal",
+        steps=60,
+        wall_time_s=2.0,
+    )
+
+
+def test_summary_by_hand(traj):
+    fw, q, v = traj
+    t = torch.linspace(0.0, 0.6, q.shape[0], dtype=torch.float64)
+    s = metrics.summary(_result(fw, q, v, t), settle_tol=1e-3)
+    E, dist = fw.edges.numpy(), fw.distances.numpy()
+    e = shape_error_np(q, E, dist)
+    dl = disagreement_np(v)
+    V = 0.5 * e**2 + dl**2
+    vbar = v.mean(-2)
+    assert s["shape_error_initial"] == pytest.approx(e[0].mean())
+    assert s["shape_error_final"] == pytest.approx(e[-1].mean())
+    assert s["velocity_disagreement_initial"] == pytest.approx(dl[0].mean())
+    assert s["velocity_disagreement_final"] == pytest.approx(dl[-1].mean())
+    assert s["lyapunov_final"] == pytest.approx(V[-1].mean())
+    assert s["lyapunov_normalized_final"] == pytest.approx((V[-1] / V[0]).mean())
+    drift = np.linalg.norm(vbar[-1] - vbar[0], axis=-1).mean()
+    assert s["mean_velocity_drift"] == pytest.approx(drift)
+    mind = np.mean([min(pdist(q[r, b]).min() for r in range(len(q))) for b in range(q.shape[1])])
+    assert s["min_distance"] == pytest.approx(mind)
+    assert s["min_desired_distance"] == pytest.approx(dist.min())
+    assert s["settling_time"] is None  # random data never settle
+    assert s["t_final"] == pytest.approx(0.6)
+    assert s["steps_per_s"] == pytest.approx(30.0)
+    assert s["batch"] == q.shape[1]
+    assert s["diverged"] is False
+    assert s["force_rmse"] == 0.0
+
+
+def test_series_normalized_lyapunov(traj):
+    fw, q, v = traj
+    t = torch.linspace(0.0, 1.0, q.shape[0], dtype=torch.float64)
+    s = metrics.series(_result(fw, q, v, t))
+    V = s["lyapunov"].numpy()
+    np.testing.assert_allclose(s["lyapunov_normalized"].numpy(), V / V[:1], rtol=1e-13)
+    np.testing.assert_allclose(s["lyapunov_normalized"].numpy()[0], 1.0)

@@ -63,7 +63,7 @@ def reference_field(fw, dist, k_v, k_e):
 
 def time_steps(field, x, dt, steps, repeats):
     out = []
-    with torch.no_grad():
+    with torch.inference_mode():  # as simulate() runs a loop without a learner
         for _ in range(repeats):
             y = x.clone()
             t0 = time.perf_counter()

@@ -112,7 +112,7 @@ class FlockingController:
         """
         dz = self.ops.diff(x)  # (E, B, 2, d): z_k and the relative velocity
         z, dv = dz[:, :, 0], dz[:, :, 1]
-        e = (z * z).sum(-1).sub_(self.d2_col)  # eq. (e_k), (E, B)
+        e = torch.linalg.vecdot(z, z).sub_(self.d2_col)  # eq. (e_k), (E, B)
         # k_v (dv + (k_e / k_v) e z): no in-place op on a view that autograd needs
         return torch.addcmul(dv, e.unsqueeze(-1), z, value=self.k_e / self.k_v).mul_(self.k_v)
 

@@ -102,8 +102,8 @@ class Disturbance:
             src, dst, amp, freq, phase = self._terms
             d = self.dim
             b = torch.arange(B)
-            i_s, s_s, c_s = torch.tensor(src, dtype=torch.long).T
-            i_d, a_d = torch.tensor(dst, dtype=torch.long).T
+            i_s, s_s, c_s = torch.tensor(src, dtype=torch.long).reshape(-1, 3).T
+            i_d, a_d = torch.tensor(dst, dtype=torch.long).reshape(-1, 2).T
             flat_src = (((i_s[:, None] * B + b) * 2 + s_s[:, None]) * d + c_s[:, None]).reshape(-1)
             flat_dst = ((i_d[:, None] * B + b) * d + a_d[:, None]).reshape(-1)
 
@@ -116,6 +116,7 @@ class Disturbance:
                 rep(amp),
                 rep(freq),
                 rep(phase),
+                self._const.expand(self.n, B, d).contiguous(),
             )
         return self._per_batch[B]
 
@@ -128,10 +129,9 @@ class Disturbance:
         if self._bound is None:
             self.bind(x.shape[0], x.shape[-1], x.dtype, x.device)
         B = x.shape[1]
-        # (n, B, d), always a fresh copy of the constant terms (repeat() is slower)
-        f = self._const.expand(self.n, B, self.dim).clone(memory_format=torch.contiguous_format)
+        src, dst, amp, freq, phase, const = self._indices(B)
+        f = const.clone()  # (n, B, d), a fresh copy of the constant terms
         if self._terms[0]:
-            src, dst, amp, freq, phase = self._indices(B)
             s = x.reshape(-1).index_select(0, src)
             w = torch.sin(torch.addcmul(phase, freq, s)).mul_(amp)
             f.view(-1).index_add_(0, dst, w)

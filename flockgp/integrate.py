@@ -24,7 +24,7 @@ def rk4_step(f: VectorField, t: float, x: torch.Tensor, dt: float, args=None) ->
     k3 = f(t + h2, torch.add(x, k2, alpha=h2), args)
     k4 = f(t + dt, torch.add(x, k3, alpha=dt), args)
     acc = torch.add(k1, k2, alpha=2.0).add_(k3, alpha=2.0).add_(k4)
-    return acc.mul_(dt / 6.0).add_(x)
+    return torch.add(x, acc, alpha=dt / 6.0)
 
 
 def odeint_rk4(

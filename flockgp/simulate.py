@@ -204,8 +204,9 @@ def simulate(
     obs = _Observer(controller, disturbance, learner, sim, n_rec, shape, progress)
     field = closed_loop(controller, disturbance)
     t0 = time.perf_counter()
-    # no_grad, not inference_mode: a learner refits with autograd on the data it sampled here.
-    with torch.no_grad():
+    # inference_mode is a little lighter per op than no_grad; a learner leaves it to refit
+    # (GPLearner._refit) and stores samples in place into tensors it made outside.
+    with torch.inference_mode():
         obs.record(x0)
         ts, xs = odeint_rk4(field, x0, 0.0, sim.dt, steps, None, sim.record_every, obs)
     wall = time.perf_counter() - t0

@@ -50,6 +50,8 @@ class _Stationary(FrozenKernel):
     """A leaf k(r2) of the squared distance r2 in lengthscale units, with a pre-scaling
     factor ``pre`` folded into the affine map (r2 is computed as pre^2 * r2_true)."""
 
+    r2_max = math.inf
+
     def __init__(self, kernel, x_norm: Affine, z: Tensor, pre: float):
         loc, scale, z, self.idx = _active(kernel, x_norm, z)
         ls = kernel.lengthscale.detach().squeeze(-2) / pre  # (*batch, d, p)
@@ -73,13 +75,17 @@ class _Stationary(FrozenKernel):
         u3 = u.reshape(self.zt.shape[0], 1, u.shape[-1])
         r2 = torch.baddbmm(self.zsq, u3, self.zt, alpha=-2.0)
         r2 = r2.view(self.out_shape)
-        return r2.add_(torch.linalg.vecdot(u, u).unsqueeze(-1)).clamp_min_(0.0)
+        # clamped above where the kernel is below 1e-300: exp() of inputs < -708 takes a slow
+        # (subnormal) path, 5-15x slower, and far-away data points hit it on every stage
+        return r2.add_(torch.linalg.vecdot(u, u).unsqueeze(-1)).clamp_(0.0, self.r2_max)
 
     def diag(self, x: Tensor) -> Tensor:
         return torch.ones(self.ones_shape, dtype=self.zt.dtype, device=self.zt.device)
 
 
 class _RBF(_Stationary):
+    r2_max = 700.0  # exp(-700) ~ 1e-304
+
     def __init__(self, kernel, x_norm, z):
         super().__init__(kernel, x_norm, z, pre=math.sqrt(0.5))
 
@@ -88,6 +94,8 @@ class _RBF(_Stationary):
 
 
 class _Matern(_Stationary):
+    r2_max = 700.0**2  # exp(-r) with r <= 700
+
     def __init__(self, kernel, x_norm, z):
         self.nu = float(kernel.nu)
         super().__init__(kernel, x_norm, z, pre=math.sqrt(2.0 * self.nu))

@@ -231,7 +231,14 @@ class GPLearner:
     def _refit(self, X: Tensor, Y: Tensor, hyper: bool = True) -> None:
         """Switch the data set to (X, Y). With ``hyper``, refit the normalization and the
         hyperparameters by the marginal likelihood (warm-started); otherwise keep both and
-        only recompute the cached posterior on the new data (a cheap data switch)."""
+        only recompute the cached posterior on the new data (a cheap data switch).
+
+        Runs outside inference mode (the simulation loop runs inside it), so that the fit
+        has autograd and the cache is made of normal tensors."""
+        with torch.inference_mode(False):
+            self._refit_impl(X.clone(), Y.clone(), hyper)
+
+    def _refit_impl(self, X: Tensor, Y: Tensor, hyper: bool) -> None:
         m = X.shape[-2]
         if m < 2:
             warnings.warn(

@@ -14,6 +14,7 @@ import torch
 from flockgp.graphs import relative_positions, squared_distance_error
 
 __all__ = [
+    "OBJECTIVES",
     "shape_error",
     "velocity_disagreement",
     "lyapunov",
@@ -25,6 +26,22 @@ __all__ = [
     "series",
     "summary",
 ]
+
+#: Scalars of :func:`summary` that a sweep may optimise (the ``objective`` config key).
+OBJECTIVES = (
+    "shape_error_final",
+    "velocity_disagreement_final",
+    "lyapunov_final",
+    "lyapunov_normalized_final",
+    "mean_velocity_drift",
+    "mean_neighbour_distance_final",
+    "min_distance",
+    "settling_time",
+    "wall_time_s",
+    "steps_per_s",
+    "force_rmse",
+    "force_rmse_disturbed",
+)
 
 #: Above this many agents the minimum distance is taken over graph edges only.
 ALL_PAIRS_MAX_N = 500

@@ -26,7 +26,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from flockgp import io
 from flockgp.errors import FlockConfigError
-from flockgp.metrics import summary
+from flockgp.metrics import OBJECTIVES, summary
 from flockgp.simulate import SimConfig, simulate
 
 __all__ = ["main", "run", "run_config", "compose", "build", "make_controller", "VARIANTS"]
@@ -109,6 +109,8 @@ def run_variant(cfg, variant, sim, graph, dist, out: Path | None, progress: bool
 
 def run_config(cfg: DictConfig, out_dir: str | Path | None) -> dict:
     """Run the configured controller (and the ``compare`` variants); returns its metrics."""
+    if cfg.objective not in OBJECTIVES:
+        raise FlockConfigError("objective", cfg.objective, f"must be one of {list(OBJECTIVES)}")
     torch.manual_seed(int(cfg.seed))
     sim, graph, dist = build(cfg)
     progress = bool(cfg.progress) and sys.stderr.isatty()
@@ -198,9 +200,7 @@ def _app(cfg: DictConfig) -> float:
             sys.exit(3)
         return float("inf")
     value = metrics.get(cfg.objective)
-    if value is None:
-        return float("nan")
-    return float(value)
+    return float("nan") if value is None else float(value)  # e.g. no settling time: NaN
 
 
 def main() -> None:

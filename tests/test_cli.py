@@ -143,6 +143,9 @@ BAD = {
     "distance-zero": (["graph=custom", "graph.distances=[300,0,300]"], "graph.distances", ""),
     "dt-zero": (["sim.dt=0"], "sim.dt", ""),
     "T-negative": (["sim.T=-1"], "sim.T", ""),
+    "budget-zero": (["gp.budget=0"], "gp.budget", ""),
+    "noise-negative": (["gp.noise_std=-1"], "gp.noise_std", ""),
+    "unknown-objective": (["objective=speed"], "objective", "speed"),
 }
 
 

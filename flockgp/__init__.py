@@ -3,10 +3,31 @@
 Implements Gamonal, Beckers, Pappas and Colombo, "Learning Rigidity-based Flocking Control with
 Gaussian Processes": double-integrator agents on an infinitesimally and minimally rigid graph
 follow u = -k_v script-L v - k_e R(z)^T e(z) - f_hat - mu (eq. control-law), where mu is the
-posterior mean of one GP per agent and output dimension, learned online.
+posterior mean of one GP per agent and output dimension, learned online (flockgp.gp).
 """
 
+from flockgp.control import FlockingController, closed_loop
+from flockgp.disturbances import Disturbance
 from flockgp.errors import FlockConfigError
+from flockgp.graphs import Framework, framework, henneberg
+from flockgp.integrate import odeint_rk4, rk4_step
+from flockgp.metrics import summary
+from flockgp.simulate import SimConfig, SimResult, simulate
 
 __version__ = "0.1.0"
-__all__ = ["FlockConfigError", "__version__"]
+__all__ = [
+    "Disturbance",
+    "FlockConfigError",
+    "FlockingController",
+    "Framework",
+    "SimConfig",
+    "SimResult",
+    "closed_loop",
+    "framework",
+    "henneberg",
+    "odeint_rk4",
+    "rk4_step",
+    "simulate",
+    "summary",
+    "__version__",
+]

@@ -4,6 +4,9 @@ Implements Gamonal, Beckers, Pappas and Colombo, "Learning Rigidity-based Flocki
 Gaussian Processes": double-integrator agents on an infinitesimally and minimally rigid graph
 follow u = -k_v script-L v - k_e R(z)^T e(z) - f_hat - mu (eq. control-law), where mu is the
 posterior mean of one GP per agent and output dimension, learned online (flockgp.gp).
+
+The run loop is ``flockgp.simulate.simulate`` (not re-exported here: the name would shadow the
+module, which Hydra's ``_target_`` paths such as ``flockgp.simulate.SimConfig`` walk).
 """
 
 from flockgp.control import FlockingController, closed_loop
@@ -12,7 +15,7 @@ from flockgp.errors import FlockConfigError
 from flockgp.graphs import Framework, framework, henneberg
 from flockgp.integrate import odeint_rk4, rk4_step
 from flockgp.metrics import summary
-from flockgp.simulate import SimConfig, SimResult, simulate
+from flockgp.simulate import SimConfig, SimResult
 
 __version__ = "0.1.0"
 __all__ = [
@@ -27,7 +30,6 @@ __all__ = [
     "henneberg",
     "odeint_rk4",
     "rk4_step",
-    "simulate",
     "summary",
     "__version__",
 ]

@@ -105,11 +105,14 @@ def plot_run(res, out_dir: str | Path, title: str = "") -> list[Path]:
     axs[1, 1].legend(fontsize=7)
     f = res.f_true[:, 0].cpu().numpy()
     u = res.u[:, 0].cpu().numpy()
-    axs[1, 2].plot(t, np.linalg.norm(u, axis=-1), lw=0.8)
-    axs[1, 2].set_title("|u_i| per agent", fontsize=9)
-    if np.any(f):
-        axs[1, 2].plot(t, np.linalg.norm(f, axis=-1), lw=0.8, ls="--")
-        axs[1, 2].set_title("|u_i| (solid) and |f_i| (dashed)", fontsize=9)
+    colors = plt.cm.tab10(np.arange(u.shape[1]) % 10)  # one colour per agent, as in the paths
+    un, fn = np.linalg.norm(u, axis=-1), np.linalg.norm(f, axis=-1)
+    for i in range(u.shape[1]):
+        axs[1, 2].plot(t, un[:, i], lw=0.8, color=colors[i])
+        if np.any(fn[:, i]):
+            axs[1, 2].plot(t, fn[:, i], lw=0.8, ls="--", color=colors[i])
+    axs[1, 2].set_yscale("symlog", linthresh=1.0)
+    axs[1, 2].set_title("|u_i| (solid) and |f_i| (dashed) per agent", fontsize=9)
     for ax in axs.flat:
         ax.set_xlabel("t [s]")
         ax.grid(alpha=0.3)

@@ -18,3 +18,12 @@ def test_core_imports_no_hydra_or_matplotlib(module):
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "", f"{module} pulls in {out.stdout.strip()}"
+
+
+def test_targets_resolve_through_the_package():
+    """Re-exports must not shadow the modules that the configs' _target_ paths walk."""
+    from hydra.utils import get_class, get_method
+
+    assert get_class("flockgp.simulate.SimConfig").__name__ == "SimConfig"
+    assert callable(get_method("flockgp.graphs.framework"))
+    assert callable(get_method("flockgp.gp.kernels.rbf"))

@@ -187,7 +187,7 @@ class GPLearner:
         m = self.data.m
         if m < 2 or m <= self._m_fitted:
             return False
-        hyper = self._m_hyper == 0 or m >= self.refit_growth * self._m_hyper or self.data.full
+        hyper = self._m_hyper == 0 or m >= self.refit_growth * self._m_hyper
         self._refit(self.data.X, self.data.Y, hyper=hyper)
         self._m_fitted = m
         self.switch_times.append(float(t))

@@ -118,6 +118,7 @@ class CachedPosterior:
         self.kernel = kernel
         self.diag_extra = float(diag_extra)
         self._a1, self.a2 = a1, a2
+        self.chol: Tensor | None = None
         self.y_loc, self.y_scale = y_norm.loc, y_norm.scale
         self.y_var = y_norm.scale.square()
         # mean = y_loc + y_scale * k^T w; fold y_scale and a root outputscale into w.
@@ -153,7 +154,11 @@ class CachedPosterior:
         else:
             k, kss = kc, self.kernel.diag(x)
         kcol = k.unsqueeze(-1)
-        var = kss + self.diag_extra - (self.a1 @ kcol).squeeze(-1).square().sum(-1)
+        if self.chol is not None:  # exact: |L^-1 k|^2 by a triangular solve, half a matmul
+            proj = torch.linalg.solve_triangular(self.chol, kcol, upper=False)
+        else:
+            proj = self.a1 @ kcol
+        var = kss + self.diag_extra - proj.squeeze(-1).square().sum(-1)
         if self.a2 is not None:
             var = var + (self.a2 @ kcol).squeeze(-1).square().sum(-1)
         return mean, (var.clamp_min(0.0) * self.y_var).sqrt()
@@ -217,9 +222,16 @@ class CachedPosterior:
         chol = robust_cholesky(kxx, what="K + s^2 I", jitter=jitter)
         w = torch.cholesky_solve(train_y.unsqueeze(-1), chol).squeeze(-1)
         frozen = freeze(kernel, x_norm, train_x)
-        return cls(
-            frozen, w, y_norm, _tri_inv(chol, upper=False), kind="exact", num_data=train_x.shape[-2]
+        post = cls(
+            frozen,
+            w,
+            y_norm,
+            lambda: _tri_inv(chol, upper=False),
+            kind="exact",
+            num_data=train_x.shape[-2],
         )
+        post.chol = chol  # a1 = L^-1 is built only if asked for; the variance solves with L
+        return post
 
     @classmethod
     @torch.no_grad()

@@ -11,12 +11,12 @@ noise_std: 1.0       # std of the Gaussian measurement noise added to y_i
 sample_every: 0.025  # [s] between measurements, eq. (for:dataset)
 update_every: 0.05   # [s] between data switches until the budget is full (Assumption 1)
 first_update: 0.05   # [s] of the first switch; null: update_every
-refit_growth: 2.0    # refit hyperparameters (ML) when the data grew by this factor since the
-                     # last fit; other switches recompute the posterior only (1.0: always)
+refit_growth: 2.0    # refit hyperparameters (ML) when the data grew by this factor, and on the
+                     # full budget; other switches recompute the posterior only (1.0: always)
 optimizer: adam      # adam | lbfgs
 iters: 100           # optimizer iterations of the first fit
 lr: 0.05
-warm_iters: 30       # iterations of later fits, warm-started from the last hyperparameters
+warm_iters: 20       # iterations of later fits, warm-started from the last hyperparameters
 offline: false
 jitter: 1.0e-8
 seed: ${seed}

@@ -85,7 +85,7 @@ class GPLearner:
         optimizer: str = "adam",
         iters: int = 100,
         lr: float = 0.05,
-        warm_iters: int | None = 30,
+        warm_iters: int | None = 20,
         offline: bool = False,
         jitter: float = 1e-8,
         seed: int = 0,
@@ -187,7 +187,7 @@ class GPLearner:
         m = self.data.m
         if m < 2 or m <= self._m_fitted:
             return False
-        hyper = self._m_hyper == 0 or m >= self.refit_growth * self._m_hyper
+        hyper = self._m_hyper == 0 or m >= self.refit_growth * self._m_hyper or self.data.full
         self._refit(self.data.X, self.data.Y, hyper=hyper)
         self._m_fitted = m
         self.switch_times.append(float(t))

@@ -133,14 +133,21 @@ class _Observer:
             self.bar = tqdm(total=sim.steps, desc=controller.name, unit="step", leave=False)
             self.bar_every = max(1, sim.steps // 200)
 
-    def observe(self, x: torch.Tensor):
-        """u, f, f_pred (= f_hat + mu) and f_std, each (n, B, d), at the state x (n, B, 2, d)."""
+    def observe(self, x: torch.Tensor, with_std: bool = True):
+        """u, f, f_pred (= f_hat + mu) and f_std, each (n, B, d), at the state x (n, B, 2, d).
+
+        The posterior variance is computed only ``with_std`` (at recorded steps)."""
         f = self.dist.from_state(x) if self.dist is not None else torch.zeros_like(x[:, :, 0])
         u = self.c.feedback(x)
         std = None
         if self.c.learn:
-            mu, std = self.learner.mean_std(*from_agent_major(x))
-            mu, std = mu.transpose(0, 1), std.transpose(0, 1)
+            q, v = from_agent_major(x)
+            if with_std:
+                mu, std = self.learner.mean_std(q, v)
+                std = std.transpose(0, 1)
+            else:
+                mu = self.learner.mean(q, v)
+            mu = mu.transpose(0, 1)
             pred = mu + f if self.c.model == "oracle" else mu
         else:
             pred = f if self.c.model == "oracle" else None
@@ -160,7 +167,7 @@ class _Observer:
 
     def __call__(self, k: int, t: float, x: torch.Tensor) -> bool:
         if self.sample_steps and k % self.sample_steps == 0:
-            u, f, pred, _ = self.observe(x)
+            u, f, _, _ = self.observe(x, with_std=False)
             acc = u + f  # v' of eq. (double)
             f_hat = f if self.c.model == "oracle" else 0.0
             y = (acc - f_hat - u).transpose(0, 1)  # eq. (for:dataset), (B, n, d)

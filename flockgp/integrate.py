@@ -11,7 +11,7 @@ from collections.abc import Callable
 
 import torch
 
-__all__ = ["rk4_step", "odeint_rk4"]
+__all__ = ["rk4_step", "odeint_rk4", "record_count"]
 
 VectorField = Callable[[float, torch.Tensor, object], torch.Tensor]
 
@@ -25,6 +25,12 @@ def rk4_step(f: VectorField, t: float, x: torch.Tensor, dt: float, args=None) ->
     k4 = f(t + dt, torch.add(x, k3, alpha=dt), args)
     acc = torch.add(k1, k2, alpha=2.0).add_(k3, alpha=2.0).add_(k4)
     return torch.add(x, acc, alpha=dt / 6.0)
+
+
+def record_count(steps: int, record_every: int) -> int:
+    """Records of a loop of ``steps`` steps: the initial state, every ``record_every``-th step,
+    and the final state if ``steps`` is not a multiple of ``record_every``."""
+    return steps // record_every + 1 + (steps % record_every != 0)
 
 
 def odeint_rk4(
@@ -43,7 +49,7 @@ def odeint_rk4(
     final state. ``callback(step, t, x)`` runs after each step on the new state; returning True
     stops the loop early. Returns (t (R,), x (R, *x0.shape)).
     """
-    n_rec = steps // record_every + 1 + (steps % record_every != 0)
+    n_rec = record_count(steps, record_every)
     ts = torch.empty(n_rec, dtype=torch.float64)
     xs = x0.new_empty((n_rec, *x0.shape))
     ts[0], xs[0] = t0, x0

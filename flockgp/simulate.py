@@ -17,7 +17,7 @@ from flockgp.control import FlockingController, closed_loop, from_agent_major, t
 from flockgp.disturbances import Disturbance
 from flockgp.errors import FlockConfigError, check_positive
 from flockgp.graphs import Framework
-from flockgp.integrate import odeint_rk4
+from flockgp.integrate import odeint_rk4, record_count
 
 __all__ = ["SimConfig", "SimResult", "simulate", "initial_state"]
 
@@ -204,7 +204,7 @@ def simulate(
         disturbance.bind(framework.n, framework.dim, dtype, dev)
     x0 = initial_state(framework, sim, seed)
     steps = sim.steps
-    n_rec = steps // sim.record_every + 1 + (steps % sim.record_every != 0)
+    n_rec = record_count(steps, sim.record_every)
     if progress is None:
         progress = sys.stderr.isatty() and steps >= 2000
     shape = (sim.batch, framework.n, framework.dim)

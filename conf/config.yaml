@@ -12,7 +12,7 @@ defaults:
 
 seed: 0            # seeds the batch perturbations, measurement noise and GP initialisation
 progress: true     # tqdm bar on long runs; off when stderr is not a terminal
-compare: []        # extra controller variants run beside `controller`: known | nominal | learning
+compare: []        # presets of conf/controller/ run beside `controller`, e.g. [known, nominal]
 objective: lyapunov_normalized_final   # the metrics.json key that main() returns to sweepers
 settle_tol: 1.0e-3 # settling time: first time after which V/V(0) stays below this
 figures: true      # write figures/ (set false in large sweeps)

@@ -1,4 +1,4 @@
-"""Unknown per-agent forces f_i(q_i, v_i) of eq. (double), batched as (B, n, d).
+"""Unknown per-agent forces f_i(q_i, v_i) of the agents' model, eq. (6), batched.
 
 A disturbance is a sum of terms, given per agent and per axis, so that new ones are written in
 yaml without code:
@@ -12,144 +12,186 @@ Term kinds, each adding to f_{i,axis}:
     {fn: sin|cos, of: <q_x|q_y|q_z|v_x|v_y|v_z>, amp: A, freq: w, offset: c}  A*sin(w*s) + c
     {const: c}                                                                 c
     {drag: c}                                                                  -c * v_{i,axis}
+
+The terms are compiled for a given (n, d) and, per batch size, dtype and device, into index and
+coefficient tensors, once, on first use (:meth:`Disturbance.check` compiles and validates
+without evaluating).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import torch
+from torch import Tensor
 
-from flockgp.errors import FlockConfigError
+from flockgp.errors import ParameterError
+from flockgp.layout import to_agent_major
 
-__all__ = ["Disturbance", "COMPONENTS"]
+__all__ = ["COMPONENTS", "Disturbance"]
 
 AXES = {"x": 0, "y": 1, "z": 2}
 #: state components a term may read: position or velocity of the agent itself, per axis.
 COMPONENTS = {f"{s}_{a}": (si, ai) for si, s in enumerate("qv") for a, ai in AXES.items()}
 
 
-class Disturbance:
-    """f(q, v) = sum of sinusoidal, constant and drag terms, eq. (double).
+@dataclass(frozen=True)
+class _Terms:
+    """The terms for n agents in R^d: sinusoid k reads state component src[k] = (i, s, c) and
+    adds amp sin(freq s + phase) to f[dst[k]] = f[i, a]; const and drag are (n, d) lists."""
 
-    Call with q, v of shape (B, n, d) -> (B, n, d), or, in the simulation loop, with the
-    agent-major stacked state x of shape (n, B, 2, d) through :meth:`from_state` -> (n, B, d).
+    src: list
+    dst: list
+    amp: list
+    freq: list
+    phase: list
+    const: list
+    drag: list
+
+
+def _number(param: str, term: Mapping, key: str, default: float | None = None) -> float:
+    value = term.get(key, default)
+    try:
+        x = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ParameterError(param, dict(term), f"{key} must be a number") from None
+    if not math.isfinite(x):
+        raise ParameterError(param, dict(term), f"{key} must be finite")
+    return x
+
+
+class Disturbance:
+    """f(q, v) = a sum of sinusoidal, constant and drag terms per agent and axis, eq. (6).
+
+    Call with batch-major q, v (B, n, d) -> (B, n, d), or, in the simulation loop, with the
+    agent-major state x (n, B, 2, d) through :meth:`from_state` -> (n, B, d).
     """
 
     def __init__(self, agents: Mapping | None = None, name: str = "custom"):
         self.name = name
-        self.spec = {} if agents is None else {int(k): v for k, v in dict(agents).items()}
-        for k in self.spec:
-            if k < 1:
-                raise FlockConfigError(f"disturbance.agents.{k}", k, "agents are numbered from 1")
-        self._bound = None
-        self.n = self.dim = None
-
-    # ------------------------------------------------------------------ compile to tensors
-    def bind(self, n: int, dim: int, dtype=torch.float64, device="cpu") -> Disturbance:
-        """Compile the terms into index and coefficient tensors for n agents in R^dim."""
-        src, dst, amp, freq, phase = [], [], [], [], []
-        const = torch.zeros(n, dim, dtype=dtype)
-        drag = torch.zeros(n, dim, dtype=dtype)
-        for agent, axes in self.spec.items():
-            i = agent - 1
-            if i >= n:
-                raise FlockConfigError(
-                    f"disturbance.agents.{agent}", agent, f"the graph has only {n} agents"
-                )
-            for axis, terms in dict(axes).items():
-                key = f"disturbance.agents.{agent}.{axis}"
-                if axis not in AXES or AXES[axis] >= dim:
-                    raise FlockConfigError(key, axis, f"axis must be one of {list(AXES)[:dim]}")
-                a = AXES[axis]
-                if isinstance(terms, Mapping) or not isinstance(terms, Sequence):
-                    terms = [terms]
-                for term in terms:
-                    term = dict(term)
-                    if "const" in term:
-                        const[i, a] += float(term["const"])
-                    elif "drag" in term:
-                        drag[i, a] += float(term["drag"])
-                    elif term.get("fn") in ("sin", "cos"):
-                        of = term.get("of")
-                        if of not in COMPONENTS or COMPONENTS[of][1] >= dim:
-                            raise FlockConfigError(f"{key}.of", of, "unknown state component")
-                        s, c = COMPONENTS[of]
-                        src.append((i, s, c))
-                        dst.append((i, a))
-                        amp.append(float(term.get("amp", 1.0)))
-                        freq.append(float(term.get("freq", 1.0)))
-                        phase.append(math.pi / 2 if term["fn"] == "cos" else 0.0)
-                        const[i, a] += float(term.get("offset", 0.0))
-                    else:
-                        raise FlockConfigError(
-                            key, term, "a term is {fn: sin|cos, of, amp, freq}, {const} or {drag}"
-                        )
-
-        self.n, self.dim, self.dtype, self.device = n, dim, dtype, torch.device(device)
-        # term k reads component (i_k, s_k, c_k) of the state and adds to f[i_k, a_k]
-        self._terms = (src, dst, amp, freq, phase)
-        self._const = const.to(device).unsqueeze(1)  # (n, 1, d), broadcast over the batch
-        self._drag = drag.to(device).unsqueeze(1) if bool(drag.any()) else None
-        self._per_batch: dict[int, tuple] = {}
-        self._bound = True
-        return self
-
-    def _indices(self, B: int) -> tuple:
-        """Flat gather/scatter indices into the agent-major (n, B, 2, d) state, for batch B."""
-        if B not in self._per_batch:
-            src, dst, amp, freq, phase = self._terms
-            d = self.dim
-            b = torch.arange(B)
-            i_s, s_s, c_s = torch.tensor(src, dtype=torch.long).reshape(-1, 3).T
-            i_d, a_d = torch.tensor(dst, dtype=torch.long).reshape(-1, 2).T
-            flat_src = (((i_s[:, None] * B + b) * 2 + s_s[:, None]) * d + c_s[:, None]).reshape(-1)
-            flat_dst = ((i_d[:, None] * B + b) * d + a_d[:, None]).reshape(-1)
-
-            def rep(x):
-                return torch.tensor(x, dtype=self.dtype).repeat_interleave(B).to(self.device)
-
-            self._per_batch[B] = (
-                flat_src.to(self.device),
-                flat_dst.to(self.device),
-                rep(amp),
-                rep(freq),
-                rep(phase),
-                self._const.expand(self.n, B, d).contiguous(),
-            )
-        return self._per_batch[B]
-
-    # ------------------------------------------------------------------ evaluation
-    def from_state(self, x: torch.Tensor) -> torch.Tensor:
-        """f for the agent-major stacked state x = [q, v] of shape (n, B, 2, d) -> (n, B, d).
-
-        Always returns a new contiguous tensor, which the caller may update in place.
-        """
-        if self._bound is None:
-            self.bind(x.shape[0], x.shape[-1], x.dtype, x.device)
-        B = x.shape[1]
-        src, dst, amp, freq, phase, const = self._indices(B)
-        f = const.clone()  # (n, B, d), a fresh copy of the constant terms
-        if self._terms[0]:
-            s = x.reshape(-1).index_select(0, src)
-            w = torch.sin(torch.addcmul(phase, freq, s)).mul_(amp)
-            f.view(-1).index_add_(0, dst, w)
-        if self._drag is not None:
-            f = f.addcmul_(self._drag, x[:, :, 1], value=-1.0)
-        return f
-
-    def __call__(self, q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-        """f(q, v) with q, v of shape (B, n, d) -> (B, n, d)."""
-        if self._bound is None or (self.n, self.dim) != (q.shape[-2], q.shape[-1]):
-            self.bind(q.shape[-2], q.shape[-1], q.dtype, q.device)
-        x = torch.stack((q, v), 2).transpose(0, 1).contiguous()
-        return self.from_state(x).transpose(0, 1)
+        self.spec: dict[int, Mapping] = {}
+        if agents is not None and not isinstance(agents, Mapping):
+            raise ParameterError("agents", agents, "must map agent numbers to axes and terms")
+        for key, axes in (agents or {}).items():
+            if isinstance(key, bool):
+                raise ParameterError("agents", key, "agents are numbered 1, 2, ...")
+            try:
+                agent = int(key)
+            except (TypeError, ValueError):
+                raise ParameterError("agents", key, "agents are numbered 1, 2, ...") from None
+            if agent < 1 or agent != key and str(agent) != str(key):
+                raise ParameterError(f"agents.{key}", key, "agents are numbered 1, 2, ...")
+            self.spec[agent] = axes
+        self._compiled: dict[tuple[int, int], _Terms] = {}
+        self._tensors: dict[tuple, tuple] = {}
 
     @property
     def disturbed_agents(self) -> list[int]:
         """0-based indices of the agents with at least one term."""
         return sorted(k - 1 for k in self.spec)
+
+    def check(self, n: int, dim: int) -> Disturbance:
+        """Validate (and compile) the terms for n agents in R^dim; raises ParameterError."""
+        self._terms(n, dim)
+        return self
+
+    def _terms(self, n: int, dim: int) -> _Terms:
+        if (n, dim) in self._compiled:
+            return self._compiled[(n, dim)]
+        t = _Terms(
+            [], [], [], [], [], [[0.0] * dim for _ in range(n)], [[0.0] * dim for _ in range(n)]
+        )
+        for agent, axes in self.spec.items():
+            i = agent - 1
+            if i >= n:
+                raise ParameterError(f"agents.{agent}", agent, f"the graph has only {n} agents")
+            if not isinstance(axes, Mapping):
+                raise ParameterError(f"agents.{agent}", axes, "must map axes x, y, z to terms")
+            for axis, terms in axes.items():
+                param = f"agents.{agent}.{axis}"
+                if axis not in AXES or AXES[axis] >= dim:
+                    raise ParameterError(param, axis, f"axis must be one of {list(AXES)[:dim]}")
+                a = AXES[axis]
+                if isinstance(terms, Mapping) or not isinstance(terms, Sequence):
+                    terms = [terms]
+                for term in terms:
+                    if not isinstance(term, Mapping):
+                        raise ParameterError(
+                            param, term, "a term is {fn: sin|cos, of, amp, freq}, {const} or {drag}"
+                        )
+                    if "const" in term:
+                        t.const[i][a] += _number(param, term, "const")
+                    elif "drag" in term:
+                        t.drag[i][a] += _number(param, term, "drag")
+                    elif term.get("fn") in ("sin", "cos"):
+                        of = term.get("of")
+                        if of not in COMPONENTS or COMPONENTS[of][1] >= dim:
+                            raise ParameterError(f"{param}.of", of, "unknown state component")
+                        s, c = COMPONENTS[of]
+                        t.src.append((i, s, c))
+                        t.dst.append((i, a))
+                        t.amp.append(_number(param, term, "amp", 1.0))
+                        t.freq.append(_number(param, term, "freq", 1.0))
+                        t.phase.append(math.pi / 2 if term["fn"] == "cos" else 0.0)
+                        t.const[i][a] += _number(param, term, "offset", 0.0)
+                    else:
+                        raise ParameterError(
+                            param,
+                            dict(term),
+                            "a term is {fn: sin|cos, of, amp, freq}, {const} or {drag}",
+                        )
+        self._compiled[(n, dim)] = t
+        return t
+
+    def _compile(self, shape: torch.Size, dtype: torch.dtype, device) -> tuple:
+        """Flat gather/scatter indices into the agent-major state of ``shape`` (n, B, 2, d),
+        and the coefficients, as tensors of ``dtype`` on ``device``."""
+        n, B, _, d = shape
+        t = self._terms(n, d)
+        b = torch.arange(B)
+        i_s, s_s, c_s = torch.tensor(t.src, dtype=torch.long).reshape(-1, 3).T
+        i_d, a_d = torch.tensor(t.dst, dtype=torch.long).reshape(-1, 2).T
+        flat_src = (((i_s[:, None] * B + b) * 2 + s_s[:, None]) * d + c_s[:, None]).reshape(-1)
+        flat_dst = ((i_d[:, None] * B + b) * d + a_d[:, None]).reshape(-1)
+
+        def per_batch(values):
+            return torch.tensor(values, dtype=dtype).repeat_interleave(B).to(device)
+
+        const = torch.tensor(t.const, dtype=dtype).unsqueeze(1).expand(n, B, d)
+        drag = torch.tensor(t.drag, dtype=dtype).unsqueeze(1)
+        return (
+            flat_src.to(device),
+            flat_dst.to(device),
+            per_batch(t.amp),
+            per_batch(t.freq),
+            per_batch(t.phase),
+            const.contiguous().to(device),
+            drag.to(device) if bool(drag.any()) else None,
+        )
+
+    def from_state(self, x: Tensor) -> Tensor:
+        """f at the agent-major state x = [q, v] of shape (n, B, 2, d) -> (n, B, d).
+
+        Always returns a new contiguous tensor, which the caller may update in place.
+        """
+        key = (x.shape, x.dtype, x.device)
+        if key not in self._tensors:
+            self._tensors[key] = self._compile(x.shape, x.dtype, x.device)
+        src, dst, amp, freq, phase, const, drag = self._tensors[key]
+        f = const.clone()  # (n, B, d), a fresh copy of the constant terms
+        if src.numel():
+            s = x.reshape(-1).index_select(0, src)
+            w = torch.sin(torch.addcmul(phase, freq, s)).mul_(amp)
+            f.view(-1).index_add_(0, dst, w)
+        if drag is not None:
+            f = f.addcmul_(drag, x[:, :, 1], value=-1.0)
+        return f
+
+    def __call__(self, q: Tensor, v: Tensor) -> Tensor:
+        """f(q, v) with batch-major q, v (B, n, d) -> (B, n, d)."""
+        return self.from_state(to_agent_major(q, v)).transpose(0, 1)
 
     def __repr__(self) -> str:
         return f"Disturbance(name={self.name!r}, agents={sorted(self.spec)})"

@@ -1,9 +1,9 @@
-"""Frameworks (G, q): graphs, desired distances, rigidity (paper, section 2).
+"""Frameworks (G, q): a graph, desired distances and initial states (Section 2 of the paper).
 
-Conventions. Agents are indexed 0..n-1 (the paper's agent i is index i-1). An edge k is an
-ordered pair (i, j) with tail i and head j, so that the incidence matrix has b_ik = +1 and
-b_jk = -1 and the relative position is z_k = q_i - q_j = (B (x) I_d)^T q. Batched tensors have
-shape (B, n, d) for states and (B, E, d) for edge quantities.
+:func:`framework` builds one from plain lists (the ``graph`` config group) and
+:func:`henneberg` grows a random minimally rigid one; both check Assumption 1 (connected,
+minimally and infinitesimally rigid). Edges are ordered pairs of 0-based agent indices; the
+rigidity algebra is in :mod:`flockgp.rigidity`.
 """
 
 from __future__ import annotations
@@ -15,112 +15,23 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from flockgp.errors import FlockConfigError
+from flockgp.errors import ParameterError
+from flockgp.rigidity import (
+    DENSE_RANK_MAX_DOF,
+    incidence,
+    is_connected,
+    laplacian,
+    relative_positions,
+    required_rank,
+    rigidity_rank,
+)
 
-__all__ = [
-    "Framework",
-    "framework",
-    "henneberg",
-    "incidence",
-    "laplacian",
-    "relative_positions",
-    "squared_distance_error",
-    "distance_map",
-    "rigidity_matrix",
-    "rigidity_rank",
-    "required_rank",
-    "is_connected",
-]
-
-#: Above this many degrees of freedom d*n the dense rank test is skipped by default
-#: (an SVD of a 3n x 3n matrix); Henneberg graphs carry a construction certificate instead.
-DENSE_RANK_MAX_DOF = 1500
-
-
-def required_rank(n: int, dim: int) -> int:
-    """rank R(z) of an infinitesimally rigid framework: 2n-3 in 2D, 3n-6 in 3D (section 2).
-
-    For n <= d the framework is a simplex and the count is n(n-1)/2.
-    """
-    if n <= dim:
-        return n * (n - 1) // 2
-    return dim * n - dim * (dim + 1) // 2
-
-
-def incidence(edges: torch.Tensor | np.ndarray, n: int) -> torch.Tensor:
-    """Incidence matrix B (n x |E|): +1 at the edge's tail, -1 at its head (section 2)."""
-    edges = torch.as_tensor(np.asarray(edges), dtype=torch.long)
-    B = torch.zeros(n, edges.shape[0], dtype=torch.float64)
-    k = torch.arange(edges.shape[0])
-    B[edges[:, 0], k] = 1.0
-    B[edges[:, 1], k] = -1.0
-    return B
-
-
-def laplacian(edges: torch.Tensor | np.ndarray, n: int) -> torch.Tensor:
-    """Graph Laplacian L = B B^T (section 2)."""
-    B = incidence(edges, n)
-    return B @ B.T
-
-
-def relative_positions(q: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
-    """z = (B (x) I_d)^T q: z_k = q_i - q_j for edge k = (i, j). (..., n, d) -> (..., E, d)."""
-    return q[..., edges[:, 0], :] - q[..., edges[:, 1], :]
-
-
-def distance_map(q: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
-    """ell_G(q) = (|q_i - q_j|^2)_{(i,j) in E}, shape (..., E)."""
-    z = relative_positions(q, edges)
-    return (z * z).sum(-1)
-
-
-def squared_distance_error(
-    q: torch.Tensor, edges: torch.Tensor, distances: torch.Tensor
-) -> torch.Tensor:
-    """e_k = |z_k|^2 - d_k^2, eq. (e_k). Shape (..., E)."""
-    return distance_map(q, edges) - distances**2
-
-
-def rigidity_matrix(q: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
-    """R(z) = D(z)^T (B (x) I_d) = 1/2 d ell_G / d q, shape (..., E, n*d) (section 2).
-
-    Dense: for checks and tests, never used in the simulation loop.
-    """
-    edges = torch.as_tensor(edges, dtype=torch.long, device=q.device)
-    n, d = q.shape[-2], q.shape[-1]
-    E = edges.shape[0]
-    z = relative_positions(q, edges)  # (..., E, d)
-    R = q.new_zeros(*q.shape[:-2], E, n, d)
-    k = torch.arange(E, device=q.device)
-    R[..., k, edges[:, 0], :] = z
-    R[..., k, edges[:, 1], :] = -z
-    return R.reshape(*q.shape[:-2], E, n * d)
-
-
-def rigidity_rank(q: torch.Tensor, edges: torch.Tensor) -> int:
-    """Numerical rank of R(z) at one configuration q (n, d), in float64."""
-    R = rigidity_matrix(torch.as_tensor(q, dtype=torch.float64), edges)
-    return int(torch.linalg.matrix_rank(R).item())
-
-
-def is_connected(edges: np.ndarray, n: int) -> bool:
-    """Whether the undirected graph on n vertices is connected (union-find)."""
-    parent = list(range(n))
-
-    def find(a: int) -> int:
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
-    for i, j in np.asarray(edges).reshape(-1, 2):
-        parent[find(int(i))] = find(int(j))
-    return len({find(i) for i in range(n)}) == 1
+__all__ = ["Framework", "framework", "henneberg"]
 
 
 @dataclass
 class Framework:
-    """A framework (G, q) with desired distances d_k and initial states (Assumption ass:0).
+    """A framework (G, q) with desired distances d_k and initial states (Assumption 1).
 
     Attributes:
         edges: (E, 2) long tensor of ordered pairs (tail, head), 0-based.
@@ -157,22 +68,25 @@ class Framework:
         return laplacian(self.edges, self.n)
 
     def validate(self, check_rank: bool | str = "auto") -> Framework:
-        """Check Assumption ass:0: connected, minimally and infinitesimally rigid.
+        """Check Assumption 1: connected, minimally and infinitesimally rigid.
 
-        Raises FlockConfigError with the key and value at fault.
+        Raises ParameterError naming the parameter and value at fault.
         """
         n, dim = self.n, self.dim
-        if not torch.all(self.distances > 0) or not torch.all(torch.isfinite(self.distances)):
-            bad = self.distances[~(self.distances > 0)].tolist()
-            raise FlockConfigError("graph.distances", bad[:3], "desired distances must be positive")
+        ok = (self.distances > 0) & torch.isfinite(self.distances)
+        if not bool(ok.all()):
+            bad = self.distances[~ok].tolist()
+            raise ParameterError(
+                "distances", bad[:3], "desired distances must be positive and finite"
+            )
         if not is_connected(self.edges.numpy(), n):
-            raise FlockConfigError(
-                "graph.edges", self.edges.tolist(), f"graph on {n} agents is not connected"
+            raise ParameterError(
+                "edges", self.edges.tolist(), f"graph on {n} agents is not connected"
             )
         need = required_rank(n, dim)
         if self.num_edges != need:
-            raise FlockConfigError(
-                "graph.edges",
+            raise ParameterError(
+                "edges",
                 f"{self.num_edges} edges",
                 f"not minimally rigid: {n} agents in {dim}D need exactly {need} edges "
                 f"(|E| = {'2n-3' if dim == 2 else '3n-6'})",
@@ -182,20 +96,20 @@ class Framework:
             if not check_rank and not self.certified:
                 warnings.warn(
                     f"graph: {n * dim} degrees of freedom, infinitesimal rigidity not checked "
-                    "(set graph.check_rank=true to force the dense test)",
+                    "(pass check_rank=True to force the dense test)",
                     stacklevel=2,
                 )
         if check_rank:
             if self.shape is not None:
-                where, at = self.shape, "the target shape graph.shape"
+                where, at = self.shape, "the target shape"
             else:
                 # Only distances are known: test generic rigidity at a random configuration.
                 gen = torch.Generator().manual_seed(0)
                 where, at = torch.randn(n, dim, generator=gen, dtype=torch.float64), "a generic q"
             r = rigidity_rank(where, self.edges)
             if r != need:
-                raise FlockConfigError(
-                    "graph.shape" if self.shape is not None else "graph.edges",
+                raise ParameterError(
+                    "shape" if self.shape is not None else "edges",
                     f"rank R = {r}",
                     f"not infinitesimally rigid at {at}: rank R(z) = {r}, needed {need}",
                 )
@@ -206,16 +120,16 @@ def _as_matrix(key: str, value, rows: int | None, cols: int | None) -> torch.Ten
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise FlockConfigError(key, value, "must be a list of numeric rows") from None
+        raise ParameterError(key, value, "must be a list of numeric rows") from None
     if (
         arr.ndim != 2
         or (rows is not None and arr.shape[0] != rows)
         or (cols is not None and arr.shape[1] != cols)
     ):
         want = f"({rows if rows is not None else 'n'}, {cols if cols is not None else 'd'})"
-        raise FlockConfigError(key, f"shape {arr.shape}", f"must have shape {want}")
+        raise ParameterError(key, f"shape {arr.shape}", f"must have shape {want}")
     if not np.all(np.isfinite(arr)):
-        raise FlockConfigError(key, value, "must be finite")
+        raise ParameterError(key, value, "must be finite")
     return torch.from_numpy(arr)
 
 
@@ -229,49 +143,55 @@ def framework(
     name: str = "custom",
     check_rank: bool | str = "auto",
 ) -> Framework:
-    """Build and validate a framework from plain lists (the `graph` config group's target).
+    """Build and validate a framework from plain lists (the ``graph`` config group's target).
 
     Desired distances come from ``distances`` (one per edge) or from the target ``shape``
     (n x d positions), d_k = |shape_i - shape_j|. ``v0`` defaults to zeros.
     """
-    q0_t = _as_matrix("graph.q0", q0, None, dim)
+    q0_t = _as_matrix("q0", q0, None, dim)
     n, d = q0_t.shape
     if d not in (2, 3):
-        raise FlockConfigError("graph.dim", d, "must be 2 or 3")
-    v0_t = torch.zeros_like(q0_t) if v0 is None else _as_matrix("graph.v0", v0, n, d)
+        raise ParameterError("dim", d, "must be 2 or 3")
+    v0_t = torch.zeros_like(q0_t) if v0 is None else _as_matrix("v0", v0, n, d)
     try:
-        e = np.asarray(edges, dtype=np.int64)
+        ef = np.asarray(edges, dtype=np.float64)
     except (TypeError, ValueError):
-        raise FlockConfigError("graph.edges", edges, "must be a list of [i, j] pairs") from None
+        raise ParameterError("edges", edges, "must be a list of [i, j] pairs") from None
+    if ef.size and not np.array_equal(ef, np.round(ef)):
+        raise ParameterError("edges", edges, "agent indices must be integers")
+    e = ef.astype(np.int64)
     if e.ndim != 2 or e.shape[1] != 2:
-        raise FlockConfigError("graph.edges", edges, "must be a list of [i, j] pairs")
+        raise ParameterError("edges", edges, "must be a list of [i, j] pairs")
     bad = e[(e < 0).any(1) | (e >= n).any(1)]
     if len(bad):
-        raise FlockConfigError(
-            "graph.edges", bad[0].tolist(), f"names an agent outside 0..{n - 1} (n = {n})"
+        raise ParameterError(
+            "edges",
+            bad[0].tolist(),
+            f"index outside 0..{n - 1}: edges are 0-based pairs of the {n} agents",
         )
     if (e[:, 0] == e[:, 1]).any():
-        raise FlockConfigError("graph.edges", e[e[:, 0] == e[:, 1]][0].tolist(), "is a self-loop")
+        raise ParameterError("edges", e[e[:, 0] == e[:, 1]][0].tolist(), "is a self-loop")
     key = np.sort(e, axis=1)
     if len(np.unique(key, axis=0)) != len(key):
-        raise FlockConfigError("graph.edges", edges, "contains a duplicate edge")
+        raise ParameterError("edges", edges, "contains a duplicate edge")
     edges_t = torch.from_numpy(e)
     shape_t = None
     if shape is not None:
-        shape_t = _as_matrix("graph.shape", shape, n, d)
+        shape_t = _as_matrix("shape", shape, n, d)
         dist_t = torch.linalg.vector_norm(relative_positions(shape_t, edges_t), dim=-1)
         if distances is not None:
-            raise FlockConfigError(
-                "graph.distances", distances, "give distances or shape, not both"
-            )
+            raise ParameterError("distances", distances, "give distances or shape, not both")
     elif distances is not None:
-        dist_t = torch.as_tensor(np.asarray(distances, dtype=np.float64))
+        try:
+            dist_t = torch.as_tensor(np.asarray(distances, dtype=np.float64))
+        except (TypeError, ValueError):
+            raise ParameterError("distances", distances, "must be a list of numbers") from None
         if dist_t.shape != (len(e),):
-            raise FlockConfigError(
-                "graph.distances", f"{dist_t.numel()} values", f"needs one per edge ({len(e)})"
+            raise ParameterError(
+                "distances", f"{dist_t.numel()} values", f"needs one per edge ({len(e)})"
             )
     else:
-        raise FlockConfigError("graph.distances", None, "give graph.distances or graph.shape")
+        raise ParameterError("distances", None, "give distances or shape")
     fw = Framework(edges_t, dist_t, q0_t, v0_t, shape_t, name=name)
     return fw.validate(check_rank)
 
@@ -321,9 +241,9 @@ def henneberg(
     velocities are Gaussian with standard deviation ``speed``.
     """
     if dim not in (2, 3):
-        raise FlockConfigError("graph.dim", dim, "must be 2 or 3")
+        raise ParameterError("dim", dim, "must be 2 or 3")
     if int(n) != n or n < dim + 1:
-        raise FlockConfigError("graph.n", n, f"must be an integer >= {dim + 1} in {dim}D")
+        raise ParameterError("n", n, f"must be an integer >= {dim + 1} in {dim}D")
     n = int(n)
     rng = np.random.default_rng(seed)
     pos = np.empty((n, dim))

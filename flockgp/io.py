@@ -1,4 +1,9 @@
-"""Artifacts: atomic writes of metrics.json, trajectory.npz and gp.npz."""
+"""Artifacts: what a run writes, atomically, and the conversion of results to plain data.
+
+A run directory holds ``metrics.json``, ``trajectory.npz``, ``gp.npz`` (learning runs) and
+``figures/``; the compare variants of a run go to ``compare/<variant>/``. Arrays on disk are
+batch-major (:mod:`flockgp.layout`).
+"""
 
 from __future__ import annotations
 
@@ -6,11 +11,35 @@ import json
 import math
 import os
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from torch import Tensor
 
-__all__ = ["atomic_write", "write_json", "write_npz", "trajectory_arrays", "load_trajectory"]
+from flockgp.layout import batch_major
+
+__all__ = [
+    "VariantRun",
+    "atomic_write",
+    "combined_metrics",
+    "gp_report",
+    "load_trajectory",
+    "save_figures",
+    "trajectory_arrays",
+    "write_artifacts",
+    "write_json",
+    "write_npz",
+]
+
+
+@dataclass
+class VariantRun:
+    """One controller variant of a run: its result, metrics and controller."""
+
+    result: object  # flockgp.simulate.SimResult
+    metrics: dict
+    controller: object  # flockgp.control.FlockingController
 
 
 def atomic_write(path: str | os.PathLike, write) -> Path:
@@ -76,3 +105,80 @@ def trajectory_arrays(res) -> dict[str, np.ndarray]:
 def load_trajectory(path) -> dict[str, np.ndarray]:
     with np.load(path) as z:
         return {k: z[k] for k in z.files}
+
+
+def gp_report(learner) -> tuple[dict, dict[str, np.ndarray]]:
+    """A learner's summary for metrics.json and its arrays for gp.npz, both batch-major.
+
+    The summary adds the hyperparameters as nested lists: lengthscale (B, n, d, p) in input
+    units, outputscale and noise (B, n, d) in target units squared, and every kernel parameter
+    in normalized units under ``kernel_normalized``.
+    """
+    lead = (learner.n, learner.batch)
+
+    def np_(t: Tensor) -> np.ndarray:
+        t = t.detach()
+        if t.dim() >= 2 and tuple(t.shape[:2]) == lead:  # agent-major (n, B, ...)
+            t = batch_major(t)
+        return t.cpu().numpy()
+
+    arrays = {k: np_(v) for k, v in learner.tensors().items()}
+    summary = learner.summary()
+    for key in ("lengthscale", "outputscale", "noise"):
+        summary[key] = arrays[key].tolist() if key in arrays else None
+    summary["kernel_normalized"] = {
+        k.removeprefix("kernel."): v.tolist() for k, v in arrays.items() if k.startswith("kernel.")
+    }
+    return summary, arrays
+
+
+def save_figures(folder: str | os.PathLike, figures: dict, dpi: int = 110) -> list[Path]:
+    """Save Figures as ``folder/<name>.png``, each atomically."""
+    return [
+        atomic_write(
+            Path(folder) / f"{name}.png", lambda tmp, f=fig: f.savefig(tmp, format="png", dpi=dpi)
+        )
+        for name, fig in figures.items()
+    ]
+
+
+def _write_variant(out: Path, run: VariantRun, figures, title: str) -> None:
+    write_npz(out / "trajectory.npz", trajectory_arrays(run.result))
+    learner = getattr(run.controller, "learner", None)
+    if learner is not None:
+        write_npz(out / "gp.npz", gp_report(learner)[1])
+    if figures:
+        from flockgp import plots
+
+        save_figures(out / "figures", plots.run_figures(run.result, title))
+
+
+def write_artifacts(
+    out: str | os.PathLike, runs: dict[str, VariantRun], *, figures: bool = True, title: str = ""
+) -> Path:
+    """Write a run: the first of ``runs`` (the main controller) to ``out``, the others to
+    ``out/compare/<name>/``, then ``out/metrics.json`` (the main metrics, with each variant's
+    under ``compare``) and, with more than one variant, the comparison figures."""
+    out = Path(out)
+    names = list(runs)
+    _write_variant(out, runs[names[0]], figures, title)
+    for name in names[1:]:
+        _write_variant(out / "compare" / name, runs[name], figures, title)
+        write_json(out / "compare" / name / "metrics.json", runs[name].metrics)
+    if figures and len(names) > 1:
+        from flockgp import plots
+
+        results = {name: r.result for name, r in runs.items()}
+        save_figures(out / "figures", plots.compare_figures(results, title))
+    return write_json(out / "metrics.json", combined_metrics(runs))
+
+
+def combined_metrics(runs: dict[str, VariantRun]) -> dict:
+    """The main run's metrics, with each other variant's (less ``gp``) under ``compare``."""
+    names = list(runs)
+    metrics = dict(runs[names[0]].metrics)
+    if len(names) > 1:
+        metrics["compare"] = {
+            n: {k: v for k, v in runs[n].metrics.items() if k != "gp"} for n in names[1:]
+        }
+    return metrics

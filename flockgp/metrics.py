@@ -1,6 +1,6 @@
 """Metrics of a run: shape error, velocity disagreement, Lyapunov function, flock motion.
 
-All take recorded tensors of shape (R, B, n, d) and return per-record (R, B) series or
+All take recorded batch-major tensors of shape (R, B, n, d) and return per-record (R, B) series or
 per-member (B,) values; :func:`summary` reduces them to the scalars of metrics.json (means
 over the batch).
 """
@@ -8,13 +8,15 @@ over the batch).
 from __future__ import annotations
 
 import math
+from enum import Enum
 
 import torch
 
-from flockgp.graphs import relative_positions, squared_distance_error
+from flockgp.rigidity import relative_positions, squared_distance_error
 
 __all__ = [
     "OBJECTIVES",
+    "Objective",
     "shape_error",
     "velocity_disagreement",
     "lyapunov",
@@ -27,39 +29,44 @@ __all__ = [
     "summary",
 ]
 
-#: Scalars of :func:`summary` that a sweep may optimise (the ``objective`` config key).
-OBJECTIVES = (
-    "shape_error_final",
-    "velocity_disagreement_final",
-    "lyapunov_final",
-    "lyapunov_normalized_final",
-    "mean_velocity_drift",
-    "mean_neighbour_distance_final",
-    "min_distance",
-    "settling_time",
-    "wall_time_s",
-    "steps_per_s",
-    "force_rmse",
-    "force_rmse_disturbed",
-)
+
+class Objective(str, Enum):
+    """Scalars of :func:`summary` that a sweep may optimise (the ``objective`` config key)."""
+
+    shape_error_final = "shape_error_final"
+    velocity_disagreement_final = "velocity_disagreement_final"
+    lyapunov_final = "lyapunov_final"
+    lyapunov_normalized_final = "lyapunov_normalized_final"
+    mean_velocity_drift = "mean_velocity_drift"
+    mean_neighbour_distance_final = "mean_neighbour_distance_final"
+    min_distance = "min_distance"
+    settling_time = "settling_time"
+    wall_time_s = "wall_time_s"
+    steps_per_s = "steps_per_s"
+    force_rmse = "force_rmse"
+    force_rmse_disturbed = "force_rmse_disturbed"
+
+
+#: the objectives' names
+OBJECTIVES = tuple(o.value for o in Objective)
 
 #: Above this many agents the minimum distance is taken over graph edges only.
 ALL_PAIRS_MAX_N = 500
 
 
 def shape_error(q: torch.Tensor, edges, distances) -> torch.Tensor:
-    """|e| with e_k = |z_k|^2 - d_k^2, eq. (e_k). (..., n, d) -> (...)."""
+    """|e| with e_k = |z_k|^2 - d_k^2, eq. (2). (..., n, d) -> (...)."""
     return torch.linalg.vector_norm(squared_distance_error(q, edges, distances), dim=-1)
 
 
 def velocity_disagreement(v: torch.Tensor) -> torch.Tensor:
-    """|delta| with delta_i = v_i - mean(v) (section 3). (..., n, d) -> (...)."""
+    """|delta| with delta_i = v_i - mean(v) (Section 3). (..., n, d) -> (...)."""
     delta = v - v.mean(-2, keepdim=True)
     return torch.linalg.vector_norm(delta.flatten(-2), dim=-1)
 
 
 def lyapunov(q: torch.Tensor, v: torch.Tensor, edges, distances) -> torch.Tensor:
-    """V(e, delta) = 1/2 |e|^2 + |delta|^2, eq. (V)."""
+    """V(e, delta) = 1/2 |e|^2 + |delta|^2, eq. (23) in the proof of Theorem 1."""
     return 0.5 * shape_error(q, edges, distances) ** 2 + velocity_disagreement(v) ** 2
 
 
@@ -165,6 +172,9 @@ def summary(res, settle_tol: float = 1e-3) -> dict:
         "wall_time_s": res.wall_time_s,
         "steps_per_s": res.steps_per_s,
         "batch": int(res.q.shape[1]),
+        "status": res.status,
+        "error": res.error,
+        "stopped_at": res.stopped_at,
         "diverged": bool(res.diverged),
         "diverged_at": res.diverged_at,
         "controller": res.controller,

@@ -4,44 +4,73 @@
     python -m flockgp.run -m gp.budget=50,100,200 kernel=rbf,matern
 
 Each run writes metrics.json, trajectory.npz, gp.npz (learning runs) and figures/ to its Hydra
-run dir; variants named in ``compare`` go to compare/<variant>/. ``main`` returns the metric
-named by ``objective`` so that sweepers can optimise it.
+run dir; the variants named in ``compare`` (presets of conf/controller/) go to
+compare/<variant>/. ``main`` returns the metric named by ``objective`` so that sweepers can
+optimise it. This is the only module that knows Hydra: the core raises errors naming its own
+parameters, and :func:`config_group` maps them to config keys.
+
+Exit codes: 0 done; 2 bad input (one line on stderr naming the key and value, no artifacts);
+3 a run that diverged or failed numerically (artifacts, config and the error kept).
 """
 
 from __future__ import annotations
 
+import logging
 import shutil
 import sys
 import warnings
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from importlib.resources import files
 from pathlib import Path
 
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
-from hydra.errors import InstantiationException
+from hydra.errors import HydraException, InstantiationException
 from hydra.types import RunMode
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from flockgp import io
-from flockgp.errors import FlockConfigError
-from flockgp.metrics import OBJECTIVES, summary
+from flockgp import io, schema
+from flockgp.errors import ParameterError
+from flockgp.metrics import Objective, summary
 from flockgp.simulate import SimConfig, simulate
 
-__all__ = ["main", "run", "run_config", "compose", "build", "make_controller", "VARIANTS"]
+__all__ = [
+    "ConfigError",
+    "build",
+    "compose",
+    "config_group",
+    "main",
+    "make_controller",
+    "run",
+    "run_config",
+    "run_variants",
+]
 
-#: Controller variants of the paper's figures, as changes to the selected controller config.
-VARIANTS = {
-    "known": {"model": "oracle", "learn": False, "name": "known"},
-    "oracle": {"model": "oracle", "learn": False, "name": "oracle"},
-    "nominal": {"model": "none", "learn": False, "name": "nominal"},
-    "learning": {"model": "none", "learn": True, "name": "learning"},
-}
+log = logging.getLogger("flockgp")
 
 
-class DivergedError(RuntimeError):
-    """The run crossed sim.max_state or produced NaN/inf; artifacts were still written."""
+class ConfigError(ValueError):
+    """Bad input at the CLI: ``key`` is the config key (``gp.budget``), ``value`` its value."""
+
+    def __init__(self, key: str, value: object, why: str):
+        self.key, self.value, self.why = key, value, why
+        super().__init__(f"{key}={value!r}: {why}")
+
+
+@dataclass
+class RunSchema:
+    """The top-level keys of conf/config.yaml."""
+
+    seed: int = 0
+    progress: bool = True
+    compare: list[str] = field(default_factory=list)
+    objective: Objective = Objective.lyapunov_normalized_final
+    settle_tol: float = 1e-3
+    figures: bool = True
 
 
 def _unwrap(exc: BaseException) -> BaseException:
@@ -50,90 +79,116 @@ def _unwrap(exc: BaseException) -> BaseException:
     return exc
 
 
+@contextmanager
+def config_group(group: str | None):
+    """Map a ParameterError raised while building the config ``group`` (wrapped by Hydra's
+    instantiate or not) to a ConfigError naming the key ``group.param``."""
+    try:
+        yield
+    except ConfigError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - re-raised unless it is bad input
+        err = _unwrap(exc)
+        if isinstance(err, ParameterError):
+            key = f"{group}.{err.param}" if group else err.param
+            raise ConfigError(key, err.value, err.why) from None
+        raise
+
+
+def _build(node, group: str, **runtime):
+    """Check ``node`` against its target's signature, then instantiate it, under ``group``."""
+    with config_group(group):
+        schema.check_node(OmegaConf.to_container(node, resolve=True))
+        return instantiate(node, **runtime)
+
+
 def build(cfg: DictConfig):
-    """Instantiate sim, graph and disturbance from a composed config."""
-    sim: SimConfig = instantiate(cfg.sim)
-    graph = instantiate(cfg.graph)
-    dist = instantiate(cfg.disturbance)
-    if dist is not None:
-        dist.bind(graph.n, graph.dim, sim.torch_dtype, sim.device)
+    """Instantiate sim, graph and disturbance from a composed config; returns them."""
+    sim: SimConfig = _build(cfg.sim, "sim")
+    graph = _build(cfg.graph, "graph")
+    dist = _build(cfg.disturbance, "disturbance")
+    with config_group("disturbance"):
+        dist.check(graph.n, graph.dim)
     return sim, graph, dist
 
 
-def make_controller(cfg: DictConfig, variant: str | None, graph, dist, sim: SimConfig):
-    """The controller of cfg.controller, changed to ``variant``, with its learner if it learns."""
-    ccfg = OmegaConf.to_container(cfg.controller, resolve=True)
-    if variant is not None:
-        if variant not in VARIANTS:
-            raise FlockConfigError("compare", variant, f"variants are {list(VARIANTS)}")
-        ccfg.update(VARIANTS[variant])
+def _presets() -> list[str]:
+    return sorted(p.name[:-5] for p in (files("flockgp.conf") / "controller").iterdir()
+                  if p.name.endswith(".yaml"))  # fmt: skip
+
+
+def controller_node(cfg: DictConfig, variant: str | None = None) -> DictConfig:
+    """The controller config of ``variant``, a preset of conf/controller/, with the main
+    controller's gains k_v, k_e (so that the variants differ only in their model), resolved
+    against ``cfg`` (a learning preset's ``learner: ${gp}`` is the run's gp); None: the main."""
+    if variant is None:
+        return cfg.controller
+    if variant not in _presets():
+        raise ConfigError("compare", variant, f"not a controller preset; presets: {_presets()}")
+    preset = compose([f"controller={variant}"]).controller
+    tree = OmegaConf.to_container(cfg, resolve=False)
+    tree["controller"] = {
+        **OmegaConf.to_container(preset, resolve=False),
+        "k_v": cfg.controller.k_v,
+        "k_e": cfg.controller.k_e,
+        "name": variant,
+    }
+    return OmegaConf.create(tree).controller
+
+
+def make_controller(cfg: DictConfig, node: DictConfig, sim: SimConfig, graph, dist):
+    """The controller of ``node`` for this run, with its learner built from the gp config."""
+    runtime = dict(graph=graph, disturbance=dist, batch=sim.batch, dtype=sim.torch_dtype,
+                   device=sim.device)  # fmt: skip
     learner = None
-    if ccfg.get("learn"):
-        make_learner = instantiate(cfg.gp)
-        learner = make_learner(
-            batch_shape=(sim.batch, graph.n),
-            dim=graph.dim,
-            dtype=sim.torch_dtype,
-            device=sim.device,
-        )
-    make = instantiate(ccfg)
-    ctrl = make(
-        graph=graph,
-        disturbance=dist,
-        learner=learner,
-        dtype=sim.torch_dtype,
-        device=sim.device,
-    )
-    return ctrl, learner
+    if node.get("learner") is not None:
+        _build(cfg.kernel, "kernel")
+        make_learner = _build(node.learner, "gp")
+        with config_group("gp"):
+            learner = make_learner(n=graph.n, batch=sim.batch, dim=graph.dim,
+                                   dtype=sim.torch_dtype, device=sim.device)  # fmt: skip
+    plain = node.copy()
+    plain.learner = None
+    make = _build(plain, "controller")
+    with config_group("controller"):
+        return make(learner=learner, **runtime)
 
 
-def run_variant(cfg, variant, sim, graph, dist, out: Path | None, progress: bool):
-    """Simulate one controller variant and write its artifacts under ``out``."""
-    ctrl, learner = make_controller(cfg, variant, graph, dist, sim)
-    res = simulate(graph, ctrl, dist, sim, learner=learner, seed=cfg.seed, progress=progress)
-    metrics = summary(res, settle_tol=cfg.settle_tol)
-    metrics.update(graph=graph.name, disturbance=getattr(dist, "name", "none"), n=graph.n)
-    if learner is not None:
-        metrics["gp"] = learner.state_dict_summary()
-    if out is not None:
-        io.write_npz(out / "trajectory.npz", io.trajectory_arrays(res))
-        if learner is not None:
-            io.write_npz(out / "gp.npz", learner.arrays())
-        io.write_json(out / "metrics.json", metrics)
-        if cfg.figures:
-            from flockgp import plots
-
-            plots.plot_run(res, out / "figures", title=f"{graph.name} / {metrics['disturbance']}")
-    return res, metrics
-
-
-def run_config(cfg: DictConfig, out_dir: str | Path | None) -> dict:
-    """Run the configured controller (and the ``compare`` variants); returns its metrics."""
-    if cfg.objective not in OBJECTIVES:
-        raise FlockConfigError("objective", cfg.objective, f"must be one of {list(OBJECTIVES)}")
+def run_variants(cfg: DictConfig, progress: bool = False) -> dict[str, io.VariantRun]:
+    """Simulate the configured controller and then each ``compare`` variant; returns
+    {name: VariantRun}, the main controller first. Every config is checked before any runs."""
+    with config_group(None):
+        top = {k: cfg[k] for k in ("seed", "progress", "objective", "settle_tol", "figures")}
+        if not OmegaConf.is_list(cfg.compare):
+            raise ParameterError("compare", cfg.compare, "must be a list of controller presets")
+        schema.check_fields(RunSchema, {**top, "compare": list(cfg.compare)})
     torch.manual_seed(int(cfg.seed))
     sim, graph, dist = build(cfg)
-    progress = bool(cfg.progress) and sys.stderr.isatty()
-    out = Path(out_dir) if out_dir is not None else None
-    res, metrics = run_variant(cfg, None, sim, graph, dist, out, progress)
-    results = {res.controller: res}
-    if cfg.compare:
-        metrics["compare"] = {}
-        for variant in cfg.compare:
-            sub = out / "compare" / variant if out is not None else None
-            r, m = run_variant(cfg, variant, sim, graph, dist, sub, progress)
-            results[variant] = r
-            metrics["compare"][variant] = {k: v for k, v in m.items() if k != "gp"}
-        if out is not None:
-            io.write_json(out / "metrics.json", metrics)
-            if cfg.figures:
-                from flockgp import plots
+    nodes = {None: cfg.controller, **{v: controller_node(cfg, v) for v in cfg.compare}}
+    ctrls = {v: make_controller(cfg, node, sim, graph, dist) for v, node in nodes.items()}
+    runs: dict[str, io.VariantRun] = {}
+    for variant, ctrl in ctrls.items():
+        if ctrl.name in runs:
+            raise ConfigError("compare", variant, f"names the main controller {ctrl.name!r}")
+        res = simulate(graph, ctrl, dist, sim, seed=int(cfg.seed), progress=progress)
+        metrics = summary(res, settle_tol=cfg.settle_tol)
+        metrics.update(graph=graph.name, disturbance=dist.name, n=graph.n)
+        if ctrl.learner is not None:
+            metrics["gp"] = io.gp_report(ctrl.learner)[0]
+        runs[ctrl.name] = io.VariantRun(res, metrics, ctrl)
+    return runs
 
-                title = f"{graph.name} / {metrics['disturbance']}"
-                plots.plot_compare(results, out / "figures", title)
-                if "learning" in results and res.controller != "learning":
-                    plots.plot_forces(results["learning"], out / "figures", title)
-    return metrics
+
+def run_config(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
+    """Run the configured controller and its ``compare`` variants; write the artifacts to
+    ``out_dir`` when given. Returns the metrics (each variant's under ``compare``)."""
+    progress = bool(cfg.progress) and sys.stderr.isatty()
+    runs = run_variants(cfg, progress=progress)
+    if out_dir is not None:
+        name = next(iter(runs.values())).metrics
+        title = f"{name['graph']} / {name['disturbance']}"
+        io.write_artifacts(out_dir, runs, figures=bool(cfg.figures), title=title)
+    return io.combined_metrics(runs)
 
 
 def compose(overrides: list[str] | tuple[str, ...] = ()) -> DictConfig:
@@ -156,17 +211,12 @@ def run(overrides: list[str] | tuple[str, ...] = (), out_dir: str | Path | None 
     return run_config(compose(overrides), out_dir)
 
 
-def _cleanup(out: Path):
+def _cleanup(out: Path) -> None:
     """Remove what this run left in its Hydra dir after a config error (never the cwd)."""
     try:
         if out.resolve() == Path.cwd().resolve():
             return
-        for name in (".hydra", "run.log"):
-            p = out / name
-            if p.is_dir():
-                shutil.rmtree(p, ignore_errors=True)
-            elif p.exists():
-                p.unlink()
+        shutil.rmtree(out / ".hydra", ignore_errors=True)
         for p in out.glob("*.log"):
             p.unlink()
         out.rmdir()  # only if empty
@@ -174,32 +224,38 @@ def _cleanup(out: Path):
         pass
 
 
+def _failures(metrics: dict) -> list[tuple[str, dict]]:
+    runs = [(metrics["controller"], metrics), *metrics.get("compare", {}).items()]
+    return [(name, m) for name, m in runs if m.get("status", "ok") != "ok"]
+
+
 @hydra.main(version_base="1.3", config_path="pkg://flockgp.conf", config_name="config")
 def _app(cfg: DictConfig) -> float:
     hc = HydraConfig.get()
     out = Path(hc.runtime.output_dir)
-    multirun = hc.mode == RunMode.MULTIRUN
     try:
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", module="gpytorch")
             metrics = run_config(cfg, out)
-    except (FlockConfigError, InstantiationException, OmegaConfBaseException) as exc:
-        err = _unwrap(exc)
-        msg = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+    except (ConfigError, OmegaConfBaseException, HydraException) as exc:
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         print(f"flockgp: error: {msg}", file=sys.stderr)
         _cleanup(out)
         sys.exit(2)
-    if metrics["diverged"]:
-        print(
-            f"flockgp: error: run diverged at t={metrics['diverged_at']:.4g} s "
-            f"(NaN/inf or |state| > sim.max_state={cfg.sim.max_state}); "
-            f"kept {metrics['t_final']:.4g} s of records in {out}",
-            file=sys.stderr,
+    failed = _failures(metrics)
+    for name, m in failed:
+        why = m.get("error") or f"NaN/inf or |state| > sim.max_state={cfg.sim.max_state}"
+        msg = (
+            f"{name} run {m['status']} at t={m['stopped_at']:.4g} s ({why}); "
+            f"kept {m['t_final']:.4g} s of records in {out}"
         )
-        if not multirun:
+        log.error(msg)
+        print(f"flockgp: error: {msg}", file=sys.stderr)
+    if failed:
+        if hc.mode != RunMode.MULTIRUN:
             sys.exit(3)
         return float("inf")
-    value = metrics.get(cfg.objective)
+    value = metrics.get(Objective(cfg.objective).value)
     return float("nan") if value is None else float(value)  # e.g. no settling time: NaN
 
 

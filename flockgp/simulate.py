@@ -1,7 +1,8 @@
-"""The run loop: integrate the closed loop, sample GP data, refit at switches, record.
+"""The run loop: integrate the closed loop, sample the learner's data, record, watch bounds.
 
 One call simulates a batch of B scenarios at once: member 0 starts at the framework's
-(q0, v0); members 1..B-1 start from seeded perturbations of it.
+(q0, v0); members 1..B-1 start from seeded perturbations of it. The learner, if any, is the
+controller's: the loop reaches it only through the controller.
 """
 
 from __future__ import annotations
@@ -9,31 +10,39 @@ from __future__ import annotations
 import math
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from enum import Enum
 
 import torch
+from torch import Tensor
 
-from flockgp.control import FlockingController, closed_loop, from_agent_major, to_agent_major
+from flockgp.control import FlockingController, closed_loop
 from flockgp.disturbances import Disturbance
-from flockgp.errors import FlockConfigError, check_positive
+from flockgp.errors import NumericalError, ParameterError, check_choice, check_count, check_positive
 from flockgp.graphs import Framework
 from flockgp.integrate import odeint_rk4, record_count
+from flockgp.layout import batch_major, to_agent_major
 
-__all__ = ["SimConfig", "SimResult", "simulate", "initial_state"]
+__all__ = ["DType", "SimConfig", "SimResult", "initial_state", "simulate"]
 
-DTYPES = {"float64": torch.float64, "float32": torch.float32}
+
+class DType(str, Enum):
+    """Floating-point precision of a run."""
+
+    float64 = "float64"
+    float32 = "float32"
 
 
 @dataclass
 class SimConfig:
-    """Horizon and numerics of a run (the `sim` config group).
+    """Horizon and numerics of a run (the ``sim`` config group).
 
     Attributes:
         T: horizon [s]. dt: RK4 step [s]. record_every: steps between records.
         batch: number of scenarios simulated in one tensor batch.
         perturb_q, perturb_v: std of the initial-state perturbation of members 1..B-1.
         max_state: a |q| or |v| beyond this marks the run diverged.
-        device, dtype: "cpu" / "cuda", "float64" / "float32".
+        device: "cpu" or "cuda[:k]". dtype: float64 or float32.
     """
 
     T: float = 20.0
@@ -44,26 +53,24 @@ class SimConfig:
     perturb_v: float = 2.0
     max_state: float = 1e8
     device: str = "cpu"
-    dtype: str = "float64"
+    dtype: DType = DType.float64
 
     def __post_init__(self):
-        self.T = check_positive("sim.T", self.T)
-        self.dt = check_positive("sim.dt", self.dt)
-        self.max_state = check_positive("sim.max_state", self.max_state)
-        for key in ("record_every", "batch"):
-            val = getattr(self, key)
-            if int(val) != val or val < 1:
-                raise FlockConfigError(f"sim.{key}", val, "must be a positive integer")
-            setattr(self, key, int(val))
+        self.T = check_positive("T", self.T)
+        self.dt = check_positive("dt", self.dt)
+        self.max_state = check_positive("max_state", self.max_state)
+        self.record_every = check_count("record_every", self.record_every)
+        self.batch = check_count("batch", self.batch)
         for key in ("perturb_q", "perturb_v"):
-            if not getattr(self, key) >= 0:
-                raise FlockConfigError(f"sim.{key}", getattr(self, key), "must be >= 0")
-        if self.dtype not in DTYPES:
-            raise FlockConfigError("sim.dtype", self.dtype, f"must be one of {list(DTYPES)}")
+            value = getattr(self, key)
+            number = isinstance(value, int | float) and not isinstance(value, bool)
+            if not (number and 0 <= value < math.inf):
+                raise ParameterError(key, value, "must be a finite number >= 0")
+        self.dtype = check_choice("dtype", self.dtype, DType)
         if str(self.device).startswith("cuda") and not torch.cuda.is_available():
-            raise FlockConfigError("sim.device", self.device, "CUDA is not available here")
+            raise ParameterError("device", self.device, "CUDA is not available here")
         if self.dt > self.T:
-            raise FlockConfigError("sim.dt", self.dt, f"is longer than sim.T={self.T}")
+            raise ParameterError("dt", self.dt, f"is longer than T={self.T}")
 
     @property
     def steps(self) -> int:
@@ -71,36 +78,48 @@ class SimConfig:
 
     @property
     def torch_dtype(self) -> torch.dtype:
-        return DTYPES[self.dtype]
+        return getattr(torch, self.dtype.value)
 
 
 @dataclass
 class SimResult:
-    """Recorded trajectory: t (R,) and q, v, u, f_true, f_pred, f_std of shape (R, B, n, d)."""
+    """Recorded trajectory, batch-major: t (R,) and q, v, u, f_true, f_pred, f_std (R, B, n, d).
 
-    t: torch.Tensor
-    q: torch.Tensor
-    v: torch.Tensor
-    u: torch.Tensor
-    f_true: torch.Tensor
-    f_pred: torch.Tensor
-    f_std: torch.Tensor
+    f_pred = f_hat + mu and f_std (the std of mu) are zero where no model runs. ``status`` is
+    "ok", "diverged" (NaN, inf or a state beyond max_state) or "failed" (a numerical failure,
+    described by ``error``); either stop keeps the records up to ``stopped_at``.
+    """
+
+    t: Tensor
+    q: Tensor
+    v: Tensor
+    u: Tensor
+    f_true: Tensor
+    f_pred: Tensor
+    f_std: Tensor
     framework: Framework
     controller: str
-    diverged: bool = False
-    diverged_at: float | None = None
+    status: str = "ok"
+    stopped_at: float | None = None
+    error: str | None = None
     steps: int = 0
     wall_time_s: float = 0.0
-    info: dict = field(default_factory=dict)
+
+    @property
+    def diverged(self) -> bool:
+        return self.status == "diverged"
+
+    @property
+    def diverged_at(self) -> float | None:
+        return self.stopped_at if self.diverged else None
 
     @property
     def steps_per_s(self) -> float:
         return self.steps / self.wall_time_s if self.wall_time_s > 0 else math.nan
 
 
-def initial_state(fw: Framework, sim: SimConfig, seed: int = 0) -> torch.Tensor:
+def initial_state(fw: Framework, sim: SimConfig, seed: int = 0) -> Tensor:
     """Agent-major x0 = [q0, v0] of shape (n, B, 2, d); members >= 1 are seeded perturbations."""
-    dtype, dev = sim.torch_dtype, sim.device
     q0 = fw.q0.to(torch.float64).expand(sim.batch, -1, -1).clone()
     v0 = fw.v0.to(torch.float64).expand(sim.batch, -1, -1).clone()
     if sim.batch > 1:
@@ -108,24 +127,26 @@ def initial_state(fw: Framework, sim: SimConfig, seed: int = 0) -> torch.Tensor:
         shape = (sim.batch - 1, fw.n, fw.dim)
         q0[1:] += sim.perturb_q * torch.randn(shape, generator=g, dtype=torch.float64)
         v0[1:] += sim.perturb_v * torch.randn(shape, generator=g, dtype=torch.float64)
-    return to_agent_major(q0, v0).to(dtype=dtype, device=dev)
+    return to_agent_major(q0, v0).to(dtype=sim.torch_dtype, device=sim.device)
 
 
-class _Observer:
-    """Records u, f_true, f_pred, f_std at the recorded states; samples data; watches bounds."""
+class _Monitor:
+    """The loop's per-step callback: samples the learner's data, records u, f, f_hat + mu and
+    its std at the recorded states, and stops the run at divergence or a numerical failure."""
 
-    def __init__(self, controller, disturbance, learner, sim, n_rec, shape, progress):
-        self.c, self.dist, self.learner, self.sim = controller, disturbance, learner, sim
+    def __init__(self, controller, disturbance, sim: SimConfig, n_rec: int, shape, progress):
+        self.c, self.dist, self.sim = controller, disturbance, sim
         z = dict(dtype=sim.torch_dtype, device=sim.device)
+        # agent-major (R, n, B, d) buffers; the result is made batch-major once, at the end
         self.u, self.f_true, self.f_pred, self.f_std = (
             torch.zeros(n_rec, *shape, **z) for _ in range(4)
         )
         self.r = 0
-        self.diverged_at = None
+        self.status, self.stopped_at, self.error = "ok", None, None
         self.check_every = min(sim.record_every, 100)
-        self.sample_steps = (
-            max(1, int(round(learner.sample_every / sim.dt))) if learner is not None else 0
-        )
+        learner = controller.learner
+        self.sample_steps = round(learner.sample_every / sim.dt) if learner is not None else 0
+        self.sample_steps = max(1, self.sample_steps) if learner is not None else 0
         self.bar = None
         if progress:
             from tqdm.auto import tqdm
@@ -133,53 +154,40 @@ class _Observer:
             self.bar = tqdm(total=sim.steps, desc=controller.name, unit="step", leave=False)
             self.bar_every = max(1, sim.steps // 200)
 
-    def observe(self, x: torch.Tensor, with_std: bool = True):
-        """u, f, f_pred (= f_hat + mu) and f_std, each (n, B, d), at the state x (n, B, 2, d).
+    def force(self, x: Tensor) -> Tensor:
+        if self.dist is None:
+            return torch.zeros_like(x[:, :, 1], memory_format=torch.contiguous_format)
+        return self.dist.from_state(x)
 
-        The posterior variance is computed only ``with_std`` (at recorded steps)."""
-        f = self.dist.from_state(x) if self.dist is not None else torch.zeros_like(x[:, :, 0])
-        u = self.c.feedback(x)
-        std = None
-        if self.c.learn:
-            q, v = from_agent_major(x)
-            if with_std:
-                mu, std = self.learner.mean_std(q, v)
-                std = std.transpose(0, 1)
-            else:
-                mu = self.learner.mean(q, v)
-            mu = mu.transpose(0, 1)
-            pred = mu + f if self.c.model == "oracle" else mu
-        else:
-            pred = f if self.c.model == "oracle" else None
-        if pred is not None:
-            u = u - pred
-        return u, f, pred, std
-
-    def record(self, x: torch.Tensor):
-        u, f, pred, std = self.observe(x)
+    def record(self, x: Tensor, f: Tensor | None = None) -> None:
+        f = self.force(x) if f is None else f
+        u, comp, std = self.c.act(x, f, with_std=True)
         r = self.r
-        self.u[r], self.f_true[r] = u.transpose(0, 1), f.transpose(0, 1)
-        if pred is not None:
-            self.f_pred[r] = pred.transpose(0, 1)
+        self.u[r], self.f_true[r] = u, f
+        if comp is not None:
+            self.f_pred[r] = comp
         if std is not None:
-            self.f_std[r] = std.transpose(0, 1)
+            self.f_std[r] = std
         self.r += 1
 
-    def __call__(self, k: int, t: float, x: torch.Tensor) -> bool:
-        if self.sample_steps and k % self.sample_steps == 0:
-            u, f, _, _ = self.observe(x, with_std=False)
-            acc = u + f  # v' of eq. (double)
-            f_hat = f if self.c.model == "oracle" else 0.0
-            y = (acc - f_hat - u).transpose(0, 1)  # eq. (for:dataset), (B, n, d)
-            self.learner.measure(t, *from_agent_major(x), y)
-            self.learner.maybe_switch(t)
+    def __call__(self, k: int, t: float, x: Tensor) -> bool:
+        sample = self.sample_steps and k % self.sample_steps == 0
         recorded = k % self.sim.record_every == 0 or k == self.sim.steps
+        f = self.force(x) if sample or recorded else None
+        if sample:
+            learner = self.c.learner
+            learner.measure(t, x, self.c.learning_target(x, f))
+            try:
+                learner.maybe_switch(t)
+            except NumericalError as exc:
+                self.status, self.stopped_at, self.error = "failed", t, str(exc)
+                return True
         if recorded:
-            self.record(x)
+            self.record(x, f)
         if recorded or k % self.check_every == 0:
             a = x.abs().max()
             if not bool(torch.isfinite(a)) or float(a) > self.sim.max_state:
-                self.diverged_at = t
+                self.status, self.stopped_at = "diverged", t
                 return True
         if self.bar is not None and k % self.bar_every == 0:
             self.bar.update(self.bar_every)
@@ -191,52 +199,57 @@ def simulate(
     controller: FlockingController,
     disturbance: Disturbance | None,
     sim: SimConfig,
-    learner=None,
     seed: int = 0,
     progress: bool | None = None,
 ) -> SimResult:
-    """Simulate eq. (double) under ``controller`` with the true force ``disturbance``.
+    """Simulate eq. (6) under ``controller`` with the true force ``disturbance``.
 
     ``progress=None`` shows a bar only when stderr is a terminal and the run is long.
     """
-    dtype, dev = sim.torch_dtype, sim.device
-    if disturbance is not None:
-        disturbance.bind(framework.n, framework.dim, dtype, dev)
+    learner = controller.learner
+    if learner is not None and (learner.n, learner.batch) != (framework.n, sim.batch):
+        raise ParameterError(
+            "batch", sim.batch, f"the controller's learner is for n, B = {learner.n, learner.batch}"
+        )
     x0 = initial_state(framework, sim, seed)
     steps = sim.steps
     n_rec = record_count(steps, sim.record_every)
     if progress is None:
         progress = sys.stderr.isatty() and steps >= 2000
-    shape = (sim.batch, framework.n, framework.dim)
-    obs = _Observer(controller, disturbance, learner, sim, n_rec, shape, progress)
+    shape = (framework.n, sim.batch, framework.dim)
+    mon = _Monitor(controller, disturbance, sim, n_rec, shape, progress)
     field = closed_loop(controller, disturbance)
     t0 = time.perf_counter()
-    # inference_mode is a little lighter per op than no_grad; a learner leaves it to refit
-    # (GPLearner._refit) and stores samples in place into tensors it made outside.
+    # inference_mode is a little lighter per op than no_grad; a learner leaves it to refit and
+    # stores samples in place into tensors it made outside.
     with torch.inference_mode():
-        obs.record(x0)
-        ts, xs = odeint_rk4(field, x0, 0.0, sim.dt, steps, None, sim.record_every, obs)
+        mon.record(x0)
+        ts, xs = odeint_rk4(field, x0, 0.0, sim.dt, steps, None, sim.record_every, mon)
     wall = time.perf_counter() - t0
-    if obs.bar is not None:
-        obs.bar.close()
-    r = obs.r
+    if mon.bar is not None:
+        mon.bar.close()
+    r = min(mon.r, len(ts))
     done = int(round(float(ts[-1]) / sim.dt))
-    if obs.diverged_at is not None:  # keep what was recorded before the bound was crossed
+    if mon.status == "diverged":  # keep what was recorded before the bound was crossed
         good = torch.isfinite(xs).flatten(1).all(1) & (xs.abs().flatten(1).amax(1) <= sim.max_state)
-        r = int(good.long().cumprod(0).sum())
-    ts, xs = ts[:r], xs[:r]
+        r = min(r, int(good.long().cumprod(0).sum()))
+
+    def out(buf: Tensor) -> Tensor:  # (R, n, B, d) -> (R, B, n, d)
+        return batch_major(buf[:r], dim=1).contiguous()
+
     return SimResult(
-        t=ts,
-        q=xs[:, :, :, 0].transpose(1, 2).contiguous(),
-        v=xs[:, :, :, 1].transpose(1, 2).contiguous(),
-        u=obs.u[:r],
-        f_true=obs.f_true[:r],
-        f_pred=obs.f_pred[:r],
-        f_std=obs.f_std[:r],
+        t=ts[:r],
+        q=out(xs[:, :, :, 0]),
+        v=out(xs[:, :, :, 1]),
+        u=out(mon.u),
+        f_true=out(mon.f_true),
+        f_pred=out(mon.f_pred),
+        f_std=out(mon.f_std),
         framework=framework,
         controller=controller.name,
-        diverged=obs.diverged_at is not None,
-        diverged_at=obs.diverged_at,
+        status=mon.status,
+        stopped_at=mon.stopped_at,
+        error=mon.error,
         steps=done,
         wall_time_s=wall,
     )

@@ -146,6 +146,10 @@ BAD = {
     "budget-zero": (["gp.budget=0"], "gp.budget", ""),
     "noise-negative": (["gp.noise_std=-1"], "gp.noise_std", ""),
     "unknown-objective": (["objective=speed"], "objective", "speed"),
+    "gp-model-choice": (["gp.model=vfe"], "gp.model", "exact"),
+    "batch-type": (["sim.batch=abc"], "sim.batch", "abc"),
+    "unknown-compare": (["compare=[bogus]"], "compare", "bogus"),
+    "oracle-typo": (["controller.prior=oracel"], "controller.prior", "oracel"),
 }
 
 

@@ -1,7 +1,8 @@
-"""Every config option composes (pkg://flockgp.conf) and instantiates.
+"""Every config option composes (pkg://flockgp.conf), type-checks and instantiates.
 
 Kernel and GP options are composed and instantiated as partials, then called the way
-flockgp.run calls them (flockgp.gp.kernels / flockgp.gp.learner).
+flockgp.run calls them (flockgp.gp.kernels / flockgp.gp.learner); controllers are built as
+flockgp.run builds them (controller_node, make_controller).
 """
 
 from __future__ import annotations
@@ -15,9 +16,14 @@ from _helpers import CONF, compose_config
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
+from flockgp import schema
 from flockgp.control import FlockingController
 from flockgp.disturbances import Disturbance
+from flockgp.gp.learner import GPLearner
 from flockgp.graphs import Framework
+from flockgp.layout import to_agent_major
+from flockgp.priors import Oracle
+from flockgp.run import ConfigError, build, controller_node, make_controller
 from flockgp.simulate import SimConfig
 
 GROUPS = ["graph", "disturbance", "controller", "kernel", "gp", "sim", "experiment"]
@@ -64,12 +70,21 @@ def test_defaults():
     assert cfg.kernel._target_ == "flockgp.gp.kernels.rbf"
     assert cfg.gp.model == "exact"
     assert cfg.sim.T == 20.0 and cfg.sim.dt == 1e-3
+    assert cfg.controller.prior == "none"
+    assert cfg.controller.learner == cfg.gp  # learning.yaml: learner: ${gp}
+    assert list(cfg.compare) == []
     OmegaConf.to_container(cfg, resolve=True)  # every interpolation resolves
+
+
+def _check(node):
+    """The group node type-checks against its target's signature, as flockgp.run checks it."""
+    schema.check_node(OmegaConf.to_container(node, resolve=True))
 
 
 @pytest.mark.parametrize("option", options("graph"))
 def test_graph_options(option):
     cfg = compose_config([f"graph={option}"])
+    _check(cfg.graph)
     fw = instantiate(cfg.graph)
     assert isinstance(fw, Framework)
     raw = OmegaConf.load(CONF / "graph" / f"{option}.yaml")
@@ -100,46 +115,106 @@ def test_explicit_disturbance_wins_over_the_graphs():
 @pytest.mark.parametrize("option", options("disturbance"))
 def test_disturbance_options(option):
     cfg = compose_config([f"graph={DISTURBANCE_GRAPH[option]}", f"disturbance={option}"])
+    _check(cfg.disturbance)
     fw = instantiate(cfg.graph)
     dist = instantiate(cfg.disturbance)
     assert isinstance(dist, Disturbance)
-    dist.bind(fw.n, fw.dim)
+    assert dist.check(fw.n, fw.dim) is dist
     f = dist(fw.q0.unsqueeze(0), fw.v0.unsqueeze(0))
     assert f.shape == (1, fw.n, fw.dim) and bool(torch.isfinite(f).all())
 
 
 @pytest.mark.parametrize("option", options("sim"))
 def test_sim_options(option):
-    sim = instantiate(compose_config([f"sim={option}"]).sim)
+    cfg = compose_config([f"sim={option}"])
+    _check(cfg.sim)
+    sim = instantiate(cfg.sim)
     assert isinstance(sim, SimConfig)
     assert sim.steps == round(sim.T / sim.dt)
 
 
 def _learner(cfg, fw, batch=1):
+    """The gp group's learner, completed as the controller and flockgp.run complete it."""
     make = instantiate(cfg.gp)
-    return make(batch_shape=(batch, fw.n), dim=fw.dim, dtype=torch.float64, device="cpu")
+    return make(n=fw.n, batch=batch, dim=fw.dim)
+
+
+def _check_controller(ctrl, node, sim, graph, dist):
+    """The controller matches its node: gains, name, prior, learner; u is finite."""
+    assert isinstance(ctrl, FlockingController)
+    assert ctrl.name == node.name
+    assert (ctrl.k_v, ctrl.k_e) == (node.k_v, node.k_e)
+    if node.prior == "oracle":
+        assert isinstance(ctrl.prior, Oracle) and ctrl.prior.disturbance is dist
+    else:
+        assert node.prior == "none" and ctrl.prior is None
+    if node.learner is None:
+        assert ctrl.learner is None
+    else:
+        learner = ctrl.learner
+        assert isinstance(learner, GPLearner)
+        assert learner.model.kind.value == node.learner.model
+        assert (learner.n, learner.batch, learner.dim) == (graph.n, sim.batch, graph.dim)
+    q = graph.q0.expand(sim.batch, -1, -1)
+    v = graph.v0.expand(sim.batch, -1, -1)
+    u = ctrl(q, v)
+    assert u.shape == (sim.batch, graph.n, graph.dim) and bool(torch.isfinite(u).all())
+
+
+#: what each controller preset is: (prior, has a learner)
+CONTROLLERS = {
+    "nominal": ("none", False),
+    "oracle": ("oracle", False),
+    "known": ("oracle", False),
+    "learning": ("none", True),
+}
+
+
+def test_controller_presets_are_known():
+    assert options("controller") == sorted(CONTROLLERS)
 
 
 @pytest.mark.parametrize("option", options("controller"))
 def test_controller_options(option):
-    cfg = compose_config([f"controller={option}", "graph=triangle"])
-    fw = instantiate(cfg.graph)
-    dist = instantiate(cfg.disturbance).bind(fw.n, fw.dim)
-    make = instantiate(cfg.controller)
-    learner = _learner(cfg, fw, batch=2) if cfg.controller.learn else None
-    ctrl = make(graph=fw, disturbance=dist, learner=learner)
-    assert isinstance(ctrl, FlockingController)
+    cfg = compose_config([f"controller={option}", "graph=triangle", "sim.batch=2"])
+    prior, learns = CONTROLLERS[option]
+    assert cfg.controller.name == option
+    assert cfg.controller.prior == prior and (cfg.controller.learner is not None) == learns
+    sim, graph, dist = build(cfg)
+    node = controller_node(cfg)
+    _check(node)
+    ctrl = make_controller(cfg, node, sim, graph, dist)
     assert ctrl.name == option
-    assert ctrl.model == cfg.controller.model and ctrl.learn == cfg.controller.learn
-    q = fw.q0.expand(2, -1, -1)
-    v = fw.v0.expand(2, -1, -1)
-    u = ctrl(q, v)
-    assert u.shape == (2, fw.n, fw.dim) and bool(torch.isfinite(u).all())
+    _check_controller(ctrl, node, sim, graph, dist)
+
+
+@pytest.mark.parametrize("variant", options("controller"))
+def test_controller_options_as_compare_variants(variant):
+    """A compare variant is its preset with the main controller's gains."""
+    cfg = compose_config(["graph=tetra", "controller.k_v=0.7", "controller.k_e=3e-5"])
+    sim, graph, dist = build(cfg)
+    node = controller_node(cfg, variant)
+    assert node.name == variant and (node.k_v, node.k_e) == (0.7, 3e-5)
+    prior, learns = CONTROLLERS[variant]
+    assert node.prior == prior and (node.learner is not None) == learns
+    if learns:
+        assert node.learner == cfg.gp
+    ctrl = make_controller(cfg, node, sim, graph, dist)
+    _check_controller(ctrl, node, sim, graph, dist)
+
+
+def test_unknown_compare_variant_names_the_key():
+    cfg = compose_config(["graph=triangle"])
+    with pytest.raises(ConfigError) as info:
+        controller_node(cfg, "psychic")
+    assert info.value.key == "compare"
+    assert str(info.value).startswith("compare='psychic'")
 
 
 @pytest.mark.parametrize("option", options("kernel"))
 def test_kernel_options(option):
     cfg = compose_config([f"kernel={option}"])
+    _check(cfg.kernel)
     make = instantiate(cfg.kernel)
     k = make(batch_shape=torch.Size((2, 3)), ard_num_dims=4)
     assert isinstance(k, gpytorch.kernels.Kernel)
@@ -158,12 +233,15 @@ def test_kernel_options(option):
 @pytest.mark.parametrize("option", options("gp"))
 def test_gp_options(option, kernel):
     cfg = compose_config([f"gp={option}", f"kernel={kernel}", "graph=triangle"])
+    _check(cfg.gp)
     fw = instantiate(cfg.graph)
     learner = _learner(cfg, fw, batch=2)
-    assert learner.kind == cfg.gp.model == option
-    q = fw.q0.expand(2, -1, -1)
-    mu, std = learner.mean_std(q, fw.v0.expand(2, -1, -1))
-    assert mu.shape == std.shape == (2, fw.n, fw.dim)
+    assert isinstance(learner, GPLearner)
+    assert learner.model.kind.value == cfg.gp.model == option
+    assert learner.model.gp_shape == (fw.n, 2, fw.dim)
+    x = to_agent_major(fw.q0.expand(2, -1, -1), fw.v0.expand(2, -1, -1))
+    mu, std = learner.mean_std(x)
+    assert mu.shape == std.shape == (fw.n, 2, fw.dim)
     assert bool(torch.isfinite(mu).all()) and bool((std > 0).all())
 
 
@@ -179,9 +257,12 @@ def test_experiment_options(option):
     for key, value in raw.items():
         if key != "defaults":
             assert OmegaConf.to_container(cfg[key]) == OmegaConf.to_container(value)
-    fw = instantiate(cfg.graph)
-    instantiate(cfg.disturbance).bind(fw.n, fw.dim)
-    instantiate(cfg.sim)
+    sim, fw, dist = build(cfg)  # type-checks, instantiates and checks dist for the graph
+    assert isinstance(sim, SimConfig) and isinstance(dist, Disturbance)
+    assert (fw.name, dist.name) == (cfg.graph.name, cfg.disturbance.name)
+    for variant in [None, *cfg.compare]:
+        node = controller_node(cfg, variant)
+        _check_controller(make_controller(cfg, node, sim, fw, dist), node, sim, fw, dist)
     OmegaConf.to_container(cfg, resolve=True)
 
 

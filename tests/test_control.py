@@ -1,6 +1,7 @@
 """The flocking law, eq. (control-law), against the dense formula of section 2.
 
-u = -k_v (L (x) I_d) v - k_e R(z)^T e(z) - f_hat, with L and R(z) built densely in numpy.
+u = -k_v (L (x) I_d) v - k_e R(z)^T e(z) - f_hat, with L and R(z) built densely in numpy, for
+the priors f_hat = 0, the oracle (f_hat = f) and a user's callable.
 """
 
 from __future__ import annotations
@@ -11,9 +12,13 @@ import torch
 from _helpers import BUILTIN_GRAPHS, builtin_graph, load_disturbance
 from _reference import PAPER_DISTURBANCES, laplacian_np, rigidity_np
 
-from flockgp.control import FlockingController, closed_loop, from_agent_major, to_agent_major
-from flockgp.errors import FlockConfigError
+from flockgp.control import FlockingController, closed_loop
+from flockgp.disturbances import Disturbance
+from flockgp.errors import ParameterError
+from flockgp.gp.learner import GPLearner
 from flockgp.graphs import henneberg
+from flockgp.layout import from_agent_major, to_agent_major
+from flockgp.priors import CallablePrior, Oracle
 
 GRAPHS = list(BUILTIN_GRAPHS) + ["hb2d-15", "hb3d-12"]
 GAINS = [(1.0, 2.0e-5), (0.7, 3.0e-4), (2.5, 1.0)]
@@ -58,8 +63,11 @@ def test_feedback_equals_dense_formula(label, gains, rng):
     u = ctrl(torch.from_numpy(q), torch.from_numpy(v))
     assert u.shape == q.shape
     np.testing.assert_allclose(u.numpy(), want, rtol=1e-11, atol=1e-12 * scale)
-    # the loop's entry point, on the stacked agent-major state
-    fb = ctrl.feedback(to_agent_major(torch.from_numpy(q), torch.from_numpy(v)))
+    # the loop's entry point, on the stacked agent-major state: without a prior or a learner,
+    # u is the feedback alone and there is no compensation and no std
+    fb, comp, std = ctrl.act(to_agent_major(torch.from_numpy(q), torch.from_numpy(v)))
+    assert comp is None and std is None
+    assert fb.shape == (fw.n, q.shape[0], fw.dim)
     fb_q, _ = from_agent_major(torch.stack((fb, fb), 2))
     np.testing.assert_allclose(fb_q.numpy(), want, rtol=1e-11, atol=1e-12 * scale)
 
@@ -93,7 +101,7 @@ def test_inputs_are_not_modified(rng):
     ctrl(qt, vt)
     x = to_agent_major(qt, vt)
     x0 = x.clone()
-    ctrl.feedback(x)
+    ctrl.act(x)
     np.testing.assert_array_equal(qt.numpy(), q)
     np.testing.assert_array_equal(vt.numpy(), v)
     torch.testing.assert_close(x, x0, rtol=0, atol=0)
@@ -107,43 +115,107 @@ def _scenario(name):
 @pytest.mark.parametrize("name", ["cohesion", "separation", "six", "tetra"])
 def test_oracle_subtracts_the_true_force(name, rng):
     fw, dist, ref = _scenario(name)
-    dist.bind(fw.n, fw.dim)
-    ctrl = FlockingController(graph=fw, disturbance=dist, model="oracle")
+    assert dist.check(fw.n, fw.dim) is dist
+    ctrl = FlockingController(graph=fw, disturbance=dist, prior="oracle")
+    assert isinstance(ctrl.prior, Oracle) and ctrl.prior.disturbance is dist
+    assert ctrl.learner is None
     q, v = random_state(rng, fw)
     u = ctrl(torch.from_numpy(q), torch.from_numpy(v)).numpy()
     want = dense_feedback(q, v, fw, 1.0, 2.0e-5) - ref(v)
     np.testing.assert_allclose(u, want, rtol=1e-11, atol=1e-9)
+    # on the loop's state: the compensation is f itself, and the learning target is f - f = 0
+    x = to_agent_major(torch.from_numpy(q), torch.from_numpy(v))
+    ua, comp, std = ctrl.act(x)
+    assert std is None
+    np.testing.assert_allclose(ua.transpose(0, 1).numpy(), want, rtol=1e-11, atol=1e-9)
+    np.testing.assert_allclose(comp.transpose(0, 1).numpy(), ref(v), rtol=1e-12, atol=1e-10)
+    f = dist.from_state(x)
+    assert float(ctrl.learning_target(x, f).abs().max()) == 0.0
 
 
-def test_oracle_call_with_an_unbound_disturbance(rng):
-    """u(q, v) of the oracle works like f(q, v) does: without an explicit bind() first."""
+def test_oracle_call_with_an_unchecked_disturbance(rng):
+    """u(q, v) of the oracle works like f(q, v) does: without a check() first (lazy)."""
     fw, dist, ref = _scenario("tetra")
-    ctrl = FlockingController(graph=fw, disturbance=dist, model="oracle")
+    ctrl = FlockingController(graph=fw, disturbance=dist, prior="oracle")
     q, v = random_state(rng, fw)
     u = ctrl(torch.from_numpy(q), torch.from_numpy(v)).numpy()
     np.testing.assert_allclose(u, dense_feedback(q, v, fw, 1.0, 2.0e-5) - ref(v), atol=1e-9)
 
 
-@pytest.mark.parametrize("model", ["none", "oracle"])
-@pytest.mark.parametrize("name", ["cohesion", "alignment", "six", "tetra", "undisturbed"])
-def test_closed_loop_vector_field(name, model, rng):
+@pytest.mark.parametrize("name", ["cohesion", "tetra"])
+def test_callable_prior_is_subtracted(name, rng):
+    """A callable f_hat(q, v) on batch-major tensors: u = feedback - f_hat, target f - f_hat."""
+    fw, dist, ref = _scenario(name)
+
+    def f_hat(q, v):  # half the true force, plus a position-dependent term
+        return 0.5 * torch.from_numpy(ref(v.numpy())) + 1e-3 * q
+
+    ctrl = FlockingController(k_v=0.9, k_e=4.0e-5, graph=fw, prior=f_hat)
+    assert isinstance(ctrl.prior, CallablePrior) and ctrl.name == "prior"
+    q, v = random_state(rng, fw)
+    want_hat = 0.5 * ref(v) + 1e-3 * q
+    u = ctrl(torch.from_numpy(q), torch.from_numpy(v)).numpy()
+    want = dense_feedback(q, v, fw, 0.9, 4.0e-5) - want_hat
+    np.testing.assert_allclose(u, want, rtol=1e-11, atol=1e-9)
+    x = to_agent_major(torch.from_numpy(q), torch.from_numpy(v))
+    f = dist.from_state(x)
+    target = ctrl.learning_target(x, f).transpose(0, 1).numpy()
+    np.testing.assert_allclose(target, ref(v) - want_hat, rtol=1e-11, atol=1e-9)
+    # the vector field: v' = u + f
+    dq, dv = from_agent_major(closed_loop(ctrl, dist)(0.0, x, None))
+    np.testing.assert_array_equal(dq.numpy(), v)
+    np.testing.assert_allclose(dv.numpy(), want + ref(v), rtol=1e-11, atol=1e-9)
+
+
+def test_callable_prior_of_the_wrong_shape():
+    fw = make_graph("triangle")
+    ctrl = FlockingController(graph=fw, prior=lambda q, v: q[..., :1])
+    q = fw.q0.unsqueeze(0)
+    with pytest.raises(ParameterError) as info:
+        ctrl(q, torch.zeros_like(q))
+    assert info.value.param == "prior"
+    assert str(info.value).startswith("prior=")
+
+
+CLOSED_LOOP = [
+    (name, prior)
+    for name in ["cohesion", "alignment", "six", "tetra", "undisturbed"]
+    for prior in ["none", None, "oracle"]
+    if not (name == "undisturbed" and prior == "oracle")  # the oracle needs a disturbance
+]
+
+
+@pytest.mark.parametrize("name,prior", CLOSED_LOOP, ids=[f"{n}-{p}" for n, p in CLOSED_LOOP])
+def test_closed_loop_vector_field(name, prior, rng):
     """x' = [v, u + f]: nominal gives feedback + f, the oracle cancels f exactly."""
     if name == "undisturbed":
         fw, dist, ref = builtin_graph("tetra"), None, None
     else:
         fw, dist, ref = _scenario(name)
-        dist.bind(fw.n, fw.dim)
     k_v, k_e = 0.8, 5.0e-5
-    ctrl = FlockingController(k_v=k_v, k_e=k_e, graph=fw, disturbance=dist, model=model)
+    ctrl = FlockingController(k_v=k_v, k_e=k_e, graph=fw, disturbance=dist, prior=prior)
+    assert (ctrl.prior is None) == (prior != "oracle")
     q, v = random_state(rng, fw)
     field = closed_loop(ctrl, dist)
     x = to_agent_major(torch.from_numpy(q), torch.from_numpy(v))
     dq, dv = from_agent_major(field(0.0, x, None))
     want = dense_feedback(q, v, fw, k_v, k_e)
-    if ref is not None and model == "none":
+    if ref is not None and prior != "oracle":
         want = want + ref(v)
     np.testing.assert_array_equal(dq.numpy(), v)
     np.testing.assert_allclose(dv.numpy(), want, rtol=1e-11, atol=1e-9)
+
+
+def test_closed_loop_refuses_an_oracle_of_another_disturbance():
+    """The plant's disturbance is the oracle's one truth: an equal copy is not it."""
+    fw, dist, _ = _scenario("tetra")
+    other = load_disturbance("tetra")
+    ctrl = FlockingController(graph=fw, disturbance=dist, prior="oracle")
+    with pytest.raises(ValueError, match="oracle"):
+        closed_loop(ctrl, other)
+    with pytest.raises(ValueError, match="oracle"):
+        closed_loop(ctrl, None)
+    closed_loop(ctrl, dist)  # its own plant is accepted
 
 
 def test_float32_controller(rng):
@@ -157,26 +229,76 @@ def test_float32_controller(rng):
 
 
 @pytest.mark.parametrize(
-    "kw,key",
+    "kw,param",
     [
-        ({"k_v": 0.0}, "controller.k_v"),
-        ({"k_v": -1.0}, "controller.k_v"),
-        ({"k_e": 0.0}, "controller.k_e"),
-        ({"k_e": float("nan")}, "controller.k_e"),
-        ({"k_e": "big"}, "controller.k_e"),
-        ({"model": "psychic"}, "controller.model"),
-        ({"learn": True}, "controller.learn"),
+        ({"k_v": 0.0}, "k_v"),
+        ({"k_v": -1.0}, "k_v"),
+        ({"k_e": 0.0}, "k_e"),
+        ({"k_e": float("nan")}, "k_e"),
+        ({"k_e": "big"}, "k_e"),
+        ({"prior": "psychic"}, "prior"),
+        ({"prior": 3.0}, "prior"),
+        ({"prior": "oracle"}, "prior"),  # the oracle without the plant's disturbance
     ],
-    ids=["k_v-0", "k_v-neg", "k_e-0", "k_e-nan", "k_e-str", "model", "learn-no-learner"],
+    ids=["k_v-0", "k_v-neg", "k_e-0", "k_e-nan", "k_e-str", "prior", "prior-num", "oracle-no-dist"],
 )
-def test_bad_controller_arguments(kw, key):
-    with pytest.raises(FlockConfigError) as info:
+def test_bad_controller_arguments(kw, param):
+    with pytest.raises(ParameterError) as info:
         FlockingController(graph=make_graph("triangle"), **kw)
-    assert info.value.key == key
+    assert info.value.param == param
+    assert str(info.value).startswith(f"{param}=")
 
 
 def test_controller_names():
     fw = make_graph("triangle")
+    dist = Disturbance({1: {"x": [{"const": 1.0}]}})
     assert FlockingController(graph=fw).name == "nominal"
-    assert FlockingController(graph=fw, model="oracle").name == "oracle"
+    assert FlockingController(graph=fw, prior="none").name == "nominal"
+    assert FlockingController(graph=fw, prior="oracle", disturbance=dist).name == "oracle"
     assert FlockingController(graph=fw, name="x").name == "x"
+    learner = GPLearner(n=fw.n, batch=1, dim=fw.dim)
+    ctrl = FlockingController(graph=fw, learner=learner)
+    assert ctrl.name == "learning" and ctrl.learner is learner and ctrl.prior is None
+
+
+@pytest.mark.parametrize("prior", [None, "oracle"])
+def test_learner_mean_is_compensated(prior, rng):
+    """u = feedback - f_hat - mu with mu the learner's posterior mean; std is the learner's."""
+    fw, dist, ref = _scenario("cohesion")
+    learner = GPLearner(n=fw.n, batch=2, dim=fw.dim, iters=20)
+    g = torch.Generator().manual_seed(1)
+    X = 20.0 * torch.randn(fw.n, 2, 12, fw.dim, generator=g, dtype=torch.float64)
+    learner.fit_offline(X, 50.0 * torch.sin(0.05 * X))
+    ctrl = FlockingController(graph=fw, disturbance=dist, prior=prior, learner=learner)
+    assert ctrl.name == "learning"
+    q, v = random_state(rng, fw, B=2)
+    x = to_agent_major(torch.from_numpy(q), torch.from_numpy(v))
+    mu, sd = learner.mean_std(x)
+    assert float(mu.abs().max()) > 1.0  # a non-trivial posterior mean
+    u, comp, std = ctrl.act(x, with_std=True)
+    f_hat = 0.0 if prior is None else ref(v)
+    want_comp = f_hat + mu.transpose(0, 1).numpy()
+    np.testing.assert_allclose(comp.transpose(0, 1).numpy(), want_comp, rtol=1e-12, atol=1e-9)
+    torch.testing.assert_close(std, sd, rtol=0, atol=0)
+    want = dense_feedback(q, v, fw, 1.0, 2.0e-5) - want_comp
+    np.testing.assert_allclose(u.transpose(0, 1).numpy(), want, rtol=1e-11, atol=1e-9)
+    u2, _, std2 = ctrl.act(x)
+    assert std2 is None
+    torch.testing.assert_close(u2, u, rtol=1e-13, atol=1e-10)
+    ub = ctrl(torch.from_numpy(q), torch.from_numpy(v)).numpy()  # batch-major entry point
+    np.testing.assert_allclose(ub, want, rtol=1e-11, atol=1e-9)
+
+
+def test_learner_factory_is_completed_by_the_controller():
+    """A learner factory (a Hydra partial) gets the controller's n, batch, dim, dtype."""
+    fw = make_graph("tetra")
+    seen = {}
+
+    def factory(**kw):
+        seen.update(kw)
+        return GPLearner(**kw)
+
+    ctrl = FlockingController(graph=fw, learner=factory, batch=3, dtype=torch.float32)
+    assert seen == dict(n=4, batch=3, dim=3, dtype=torch.float32, device="cpu")
+    assert isinstance(ctrl.learner, GPLearner)
+    assert (ctrl.learner.n, ctrl.learner.batch, ctrl.learner.dim) == (4, 3, 3)

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
 from _helpers import CONF, disturbance_agents, load_disturbance
 from _reference import PAPER_DISTURBANCES
 
-from flockgp.control import from_agent_major, to_agent_major
 from flockgp.disturbances import Disturbance
-from flockgp.errors import FlockConfigError
+from flockgp.errors import ParameterError
+from flockgp.layout import from_agent_major, to_agent_major
 
 
 def _state(rng, B, n, d, v_scale=150.0):
@@ -35,12 +37,22 @@ def test_paper_disturbance_matches_closed_form(name, rng):
 def test_paper_disturbance_from_state(name, rng):
     """The loop's entry point, on the stacked state, agrees with the closed form."""
     ref, _, n, d = PAPER_DISTURBANCES[name]
-    dist = load_disturbance(name).bind(n, d)
+    dist = load_disturbance(name)
+    assert dist.check(n, d) is dist
     q, v = _state(rng, 3, n, d)
     x = to_agent_major(torch.from_numpy(q), torch.from_numpy(v))
     f = dist.from_state(x)
+    assert f.shape == (n, 3, d) and f.is_contiguous()
     fq, _ = from_agent_major(torch.stack((f, f), 2))  # same layout as q
     np.testing.assert_allclose(fq.numpy(), ref(v), rtol=1e-12, atol=1e-10)
+    # a fresh tensor each call, which the loop may update in place
+    f.add_(1.0)
+    np.testing.assert_allclose(
+        from_agent_major(torch.stack([dist.from_state(x)] * 2, 2))[0].numpy(),
+        ref(v),
+        rtol=1e-12,
+        atol=1e-10,
+    )
 
 
 @pytest.mark.parametrize("name", list(PAPER_DISTURBANCES))
@@ -133,18 +145,23 @@ def test_empty_disturbance_is_zero(rng):
     assert float(f.abs().max()) == 0.0
 
 
-def test_float32_binding(rng):
+def test_float32_evaluation(rng):
+    """Compiled lazily per dtype: float32 states give float32 forces, no bind() needed."""
     ref = PAPER_DISTURBANCES["tetra"][0]
     q, v = _state(rng, 2, 4, 3, v_scale=10.0)
-    dist = load_disturbance("tetra").bind(4, 3, dtype=torch.float32)
+    dist = load_disturbance("tetra")
     f = dist(torch.from_numpy(q).float(), torch.from_numpy(v).float())
     assert f.dtype == torch.float32
     np.testing.assert_allclose(f.numpy(), ref(v), rtol=1e-4, atol=1e-3)
+    f64 = dist(torch.from_numpy(q), torch.from_numpy(v))  # the same object, now in float64
+    assert f64.dtype == torch.float64
+    np.testing.assert_allclose(f64.numpy(), ref(v), rtol=1e-12, atol=1e-10)
 
 
-def test_rebinds_to_a_new_size(rng):
-    """A disturbance bound for 4 agents still evaluates correctly on 6."""
-    dist = load_disturbance("six").bind(6, 2)
+def test_evaluates_at_any_size(rng):
+    """One disturbance evaluates at every (n, B) it meets: checked for 6 agents, then on 9."""
+    dist = load_disturbance("six")
+    assert dist.check(6, 2) is dist
     q, v = _state(rng, 2, 6, 2)
     np.testing.assert_allclose(
         dist(torch.from_numpy(q), torch.from_numpy(v)).numpy(),
@@ -152,40 +169,80 @@ def test_rebinds_to_a_new_size(rng):
         rtol=1e-12,
         atol=1e-10,
     )
-    bigger = load_disturbance("six")
-    q, v = _state(rng, 2, 9, 2)
-    f = bigger(torch.from_numpy(q), torch.from_numpy(v)).numpy()
+    q, v = _state(rng, 5, 9, 2)
+    f = dist(torch.from_numpy(q), torch.from_numpy(v)).numpy()
     np.testing.assert_allclose(f[:, :6], PAPER_DISTURBANCES["six"][0](v[:, :6]), atol=1e-10)
     np.testing.assert_array_equal(f[:, 6:], 0.0)
+    q, v = _state(rng, 1, 6, 2)  # back to the first size, another batch
+    np.testing.assert_allclose(
+        dist(torch.from_numpy(q), torch.from_numpy(v)).numpy(),
+        PAPER_DISTURBANCES["six"][0](v),
+        rtol=1e-12,
+        atol=1e-10,
+    )
 
 
-@pytest.mark.parametrize(
-    "agents,n,dim,key",
-    [
-        ({0: {"x": [{"const": 1.0}]}}, 3, 2, "disturbance.agents.0"),
-        ({4: {"x": [{"const": 1.0}]}}, 3, 2, "disturbance.agents.4"),
-        ({1: {"z": [{"const": 1.0}]}}, 3, 2, "disturbance.agents.1.z"),
-        ({1: {"w": [{"const": 1.0}]}}, 3, 3, "disturbance.agents.1.w"),
-        ({1: {"x": [{"fn": "tan", "of": "v_x"}]}}, 3, 2, "disturbance.agents.1.x"),
-        ({1: {"x": [{"amp": 3.0}]}}, 3, 2, "disturbance.agents.1.x"),
-        ({1: {"x": [{"fn": "sin", "of": "v_w"}]}}, 3, 2, "disturbance.agents.1.x.of"),
-        ({1: {"x": [{"fn": "sin", "of": "v_z"}]}}, 3, 2, "disturbance.agents.1.x.of"),
-        ({1: {"x": [{"fn": "sin"}]}}, 3, 2, "disturbance.agents.1.x.of"),
-    ],
-    ids=[
-        "agent-0",
-        "agent-beyond-n",
-        "axis-z-in-2d",
-        "axis-w",
-        "fn-tan",
-        "no-kind",
-        "of-v_w",
-        "of-v_z-in-2d",
-        "of-missing",
-    ],
-)
-def test_bad_terms_raise(agents, n, dim, key):
-    with pytest.raises(FlockConfigError) as info:
-        Disturbance(agents).bind(n, dim)
-    assert info.value.key == key
-    assert str(info.value).startswith(key)
+def test_evaluation_validates_like_check(rng):
+    """Compiled on first use: an agent beyond n fails at evaluation as check() does."""
+    dist = Disturbance({4: {"x": [{"const": 1.0}]}})  # fine for 4 agents or more
+    assert dist.check(4, 2) is dist
+    q, v = _state(rng, 1, 3, 2)
+    with pytest.raises(ParameterError) as info:
+        dist(torch.from_numpy(q), torch.from_numpy(v))
+    assert info.value.param == "agents.4"
+    with pytest.raises(ParameterError) as info:
+        dist.check(3, 2)
+    assert info.value.param == "agents.4"
+
+
+BAD_TERMS = {
+    "agents-list": ([1, 2], 3, 2, "agents"),  # not a map of agents
+    "agents-number": (5, 3, 2, "agents"),
+    "agent-0": ({0: {"x": [{"const": 1.0}]}}, 3, 2, "agents.0"),
+    "agent-beyond-n": ({4: {"x": [{"const": 1.0}]}}, 3, 2, "agents.4"),
+    "agent-name": ({"a": {"x": [{"const": 1.0}]}}, 3, 2, "agents"),
+    "agent-1.5": ({1.5: {"x": [{"const": 1.0}]}}, 3, 2, "agents.1.5"),
+    "axes-not-a-map": ({1: [{"const": 1.0}]}, 3, 2, "agents.1"),
+    "axis-z-in-2d": ({1: {"z": [{"const": 1.0}]}}, 3, 2, "agents.1.z"),
+    "axis-w": ({1: {"w": [{"const": 1.0}]}}, 3, 3, "agents.1.w"),
+    "fn-tan": ({1: {"x": [{"fn": "tan", "of": "v_x"}]}}, 3, 2, "agents.1.x"),
+    "no-kind": ({1: {"x": [{"amp": 3.0}]}}, 3, 2, "agents.1.x"),
+    "bare-number": ({1: {"x": [5.0]}}, 3, 2, "agents.1.x"),
+    "bare-number-alone": ({1: {"x": 5.0}}, 3, 2, "agents.1.x"),
+    "amp-str": ({1: {"x": [{"fn": "sin", "of": "v_x", "amp": "big"}]}}, 3, 2, "agents.1.x"),
+    "freq-nan": ({1: {"x": [{"fn": "sin", "of": "v_x", "freq": math.nan}]}}, 3, 2, "agents.1.x"),
+    "offset-inf": (
+        {1: {"y": [{"fn": "cos", "of": "q_x", "offset": math.inf}]}},
+        3,
+        2,
+        "agents.1.y",
+    ),
+    "offset-none": ({1: {"x": [{"fn": "sin", "of": "v_x", "offset": None}]}}, 3, 2, "agents.1.x"),
+    "const-inf": ({2: {"x": [{"const": -math.inf}]}}, 3, 2, "agents.2.x"),
+    "const-str": ({1: {"x": [{"const": "1e3x"}]}}, 3, 2, "agents.1.x"),
+    "drag-list": ({1: {"z": [{"drag": [1.0]}]}}, 3, 3, "agents.1.z"),
+    "drag-nan": ({1: {"x": [{"drag": math.nan}]}}, 3, 2, "agents.1.x"),
+    "of-v_w": ({1: {"x": [{"fn": "sin", "of": "v_w"}]}}, 3, 2, "agents.1.x.of"),
+    "of-v_z-in-2d": ({1: {"x": [{"fn": "sin", "of": "v_z"}]}}, 3, 2, "agents.1.x.of"),
+    "of-missing": ({1: {"x": [{"fn": "sin"}]}}, 3, 2, "agents.1.x.of"),
+}
+
+
+@pytest.mark.parametrize("agents,n,dim,param", list(BAD_TERMS.values()), ids=list(BAD_TERMS))
+def test_bad_terms_raise(agents, n, dim, param):
+    with pytest.raises(ParameterError) as info:
+        Disturbance(agents).check(n, dim)
+    assert info.value.param == param
+    assert str(info.value).startswith(f"{param}=")
+
+
+@pytest.mark.parametrize("key", ["1", 1.0])
+def test_agent_keys_as_written_in_yaml(key, rng):
+    """An agent number may arrive as the string "1" (yaml, CLI) or 1.0: both are agent 1."""
+    dist = Disturbance({key: {"x": [{"const": 4.0}]}})
+    assert dist.disturbed_agents == [0]
+    q, v = _state(rng, 2, 3, 2)
+    f = dist(torch.from_numpy(q), torch.from_numpy(v)).numpy()
+    want = np.zeros_like(v)
+    want[:, 0, 0] = 4.0
+    np.testing.assert_array_equal(f, want)

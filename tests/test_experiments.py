@@ -14,11 +14,8 @@ leaves falls by 10x instead, which is the cohesion the paper says the nominal la
 from __future__ import annotations
 
 import pytest
-import torch
 
-from flockgp.metrics import summary
-from flockgp.run import build, compose, make_controller
-from flockgp.simulate import simulate
+from flockgp.run import compose, run_variants
 
 SCENARIOS = [
     "triangle_cohesion",
@@ -33,26 +30,30 @@ HORIZON = "sim.T=12"  # short horizons for CI; the README quotes T = 20 s
 
 @pytest.fixture(scope="module", params=SCENARIOS)
 def scenario(request):
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        cfg = compose([f"experiment={request.param}", HORIZON, "sim.record_every=20"])
-        sim, graph, dist = build(cfg)
-        out = {}
-        for variant in ("learning", "nominal"):
-            ctrl, learner = make_controller(cfg, variant, graph, dist, sim)
-            res = simulate(graph, ctrl, dist, sim, learner=learner, seed=0, progress=False)
-            out[variant] = summary(res)
-        return request.param, out
-    finally:
-        torch.set_num_threads(threads)
+    cfg = compose(
+        [
+            f"experiment={request.param}",
+            HORIZON,
+            "sim.record_every=20",
+            "compare=[nominal]",
+            "figures=false",
+        ]
+    )
+    runs = run_variants(cfg)
+    assert list(runs) == ["learning", "nominal"]
+    for name, run in runs.items():
+        assert run.metrics["controller"] == run.controller.name == name
+        assert run.metrics["t_final"] == pytest.approx(12.0), (name, run.metrics["status"])
+    assert runs["learning"].controller.learner is not None
+    assert runs["nominal"].controller.learner is None and runs["nominal"].controller.prior is None
+    return request.param, {name: run.metrics for name, run in runs.items()}
 
 
 @pytest.mark.slow
 def test_learning_removes_velocity_disagreement(scenario):
     name, m = scenario
     learn, nom = m["learning"], m["nominal"]
-    assert not learn["diverged"]
+    assert learn["status"] == "ok" and not learn["diverged"], learn["error"]
     floor = 1e-2 * learn["velocity_disagreement_initial"]
     if nom["velocity_disagreement_final"] < floor:  # nominal already at consensus (cohesion)
         assert learn["velocity_disagreement_final"] < floor, name

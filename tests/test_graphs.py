@@ -13,11 +13,10 @@ from pyrigi import Framework as RFramework
 from pyrigi import Graph as RGraph
 
 from flockgp.control import EdgeOperator
-from flockgp.errors import FlockConfigError
-from flockgp.graphs import (
+from flockgp.errors import ParameterError
+from flockgp.graphs import framework, henneberg
+from flockgp.rigidity import (
     distance_map,
-    framework,
-    henneberg,
     incidence,
     is_connected,
     laplacian,
@@ -240,10 +239,22 @@ def test_henneberg_rigid_by_pyrigi(n, dim, seed):
         assert G.is_min_rigid(dim=dim, algorithm="default" if dim == 2 else "randomized")
 
 
-@pytest.mark.parametrize("bad", [{"n": 2, "dim": 2}, {"n": 3, "dim": 3}, {"n": 5, "dim": 4}])
-def test_henneberg_bad_arguments(bad):
-    with pytest.raises(FlockConfigError):
+@pytest.mark.parametrize(
+    "bad,param",
+    [
+        ({"n": 2, "dim": 2}, "n"),
+        ({"n": 3, "dim": 3}, "n"),
+        ({"n": 5.5, "dim": 2}, "n"),
+        ({"n": 5, "dim": 4}, "dim"),
+        ({"n": 5, "dim": 1}, "dim"),
+    ],
+    ids=["n2-2d", "n3-3d", "n5.5", "dim4", "dim1"],
+)
+def test_henneberg_bad_arguments(bad, param):
+    with pytest.raises(ParameterError) as info:
         henneberg(**bad)
+    assert info.value.param == param
+    assert str(info.value).startswith(f"{param}=")
 
 
 # ------------------------------------------------------------------ rank checks and errors
@@ -253,11 +264,11 @@ def _framework(**kw):
     return framework(**base)
 
 
-def _expect_error(key: str, **kw):
-    with pytest.raises(FlockConfigError) as info:
+def _expect_error(param: str, **kw):
+    with pytest.raises(ParameterError) as info:
         _framework(**kw)
-    assert info.value.key == key
-    assert str(info.value).startswith(key + "=")
+    assert info.value.param == param
+    assert str(info.value).startswith(param + "=")
     return info.value
 
 
@@ -274,7 +285,7 @@ def test_four_cycle_is_flexible():
     assert not G.is_rigid(dim=2) and not F.is_inf_rigid(numerical=True)
     assert rigidity_rank(torch.tensor(square, dtype=torch.float64), torch.tensor(edges)) == 4
     assert required_rank(4, 2) == 5
-    err = _expect_error("graph.edges", edges=edges, q0=square, distances=None, shape=square)
+    err = _expect_error("edges", edges=edges, q0=square, distances=None, shape=square)
     assert "minimally rigid" in err.why
 
 
@@ -282,7 +293,7 @@ def test_collinear_triangle_is_not_infinitesimally_rigid():
     shape = [[0.0, 0.0], [100.0, 0.0], [200.0, 0.0]]
     _, F = _pyrigi([[0, 1], [1, 2], [0, 2]], shape)
     assert not F.is_inf_rigid(numerical=True)
-    err = _expect_error("graph.shape", shape=shape, distances=None)
+    err = _expect_error("shape", shape=shape, distances=None)
     assert "infinitesimally rigid" in err.why
 
 
@@ -292,9 +303,10 @@ def test_degenerate_3d_shape_is_not_infinitesimally_rigid():
     edges = [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]]
     _, F = _pyrigi(edges, shape)
     assert not F.is_inf_rigid(numerical=True)
-    with pytest.raises(FlockConfigError) as info:
+    with pytest.raises(ParameterError) as info:
         framework(q0=shape, edges=edges, dim=3, shape=shape)
-    assert info.value.key == "graph.shape"
+    assert info.value.param == "shape"
+    assert str(info.value).startswith("shape=")
 
 
 @pytest.mark.parametrize(
@@ -307,7 +319,7 @@ def test_degenerate_3d_shape_is_not_infinitesimally_rigid():
 )
 def test_wrong_edge_count(edges, n, rng):
     q0 = rng.normal(0, 100, (n, 2)).tolist()
-    err = _expect_error("graph.edges", edges=edges, q0=q0, distances=[300.0] * len(edges))
+    err = _expect_error("edges", edges=edges, q0=q0, distances=[300.0] * len(edges))
     assert "minimally rigid" in err.why
     G, _ = _pyrigi(edges, n=n)
     assert not G.is_min_rigid(dim=2)
@@ -318,7 +330,7 @@ def test_disconnected_graph(rng):
     edges = [[i, j] for i in range(5) for j in range(i + 1, 5) if (i, j) != (3, 4)]
     assert len(edges) == 2 * 6 - 3
     q0 = rng.normal(0, 100, (6, 2)).tolist()
-    err = _expect_error("graph.edges", edges=edges, q0=q0, distances=[300.0] * 9)
+    err = _expect_error("edges", edges=edges, q0=q0, distances=[300.0] * 9)
     assert "connected" in err.why
 
 
@@ -330,36 +342,46 @@ def test_generic_rank_check_without_shape():
 
 
 @pytest.mark.parametrize(
-    "kw,key",
+    "kw,param",
     [
-        ({"edges": [[0, 1], [1, 2], [0, 3]]}, "graph.edges"),  # agent 3 does not exist
-        ({"edges": [[0, 1], [1, 2], [-1, 2]]}, "graph.edges"),
-        ({"edges": [[0, 1], [1, 1], [0, 2]]}, "graph.edges"),  # self-loop
-        ({"edges": [[0, 1], [1, 0], [0, 2]]}, "graph.edges"),  # duplicate
-        ({"edges": [[0, 1, 2]]}, "graph.edges"),
-        ({"q0": [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [2.0, 0.0, 1.0]]}, "graph.q0"),  # dim 2
-        ({"q0": [[0.0, 0.0], [1.0, 1.0], [2.0]]}, "graph.q0"),  # ragged
-        ({"q0": [0.0, 1.0, 2.0]}, "graph.q0"),
-        ({"q0": [[0.0, 0.0], [1.0, float("nan")], [2.0, 0.0]]}, "graph.q0"),
-        ({"v0": [[0.0, 0.0], [1.0, 1.0]]}, "graph.v0"),
-        ({"distances": None, "shape": [[0.0, 0.0], [1.0, 0.0]]}, "graph.shape"),
-        ({"distances": [300.0, 0.0, 300.0]}, "graph.distances"),
-        ({"distances": [300.0, -5.0, 300.0]}, "graph.distances"),
-        ({"distances": [300.0, float("nan"), 300.0]}, "graph.distances"),
-        ({"distances": [300.0, 300.0]}, "graph.distances"),
-        ({"distances": None}, "graph.distances"),
-        ({"shape": [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]}, "graph.distances"),  # both given
-        ({"dim": None, "q0": [[0.0] * 4, [1.0] * 4, [2.0, 0.0, 1.0, 3.0]]}, "graph.dim"),
+        ({"edges": [[0, 1], [1, 2], [0, 3]]}, "edges"),  # agent 3 does not exist
+        ({"edges": [[0, 1], [1, 2], [-1, 2]]}, "edges"),
+        ({"edges": [[0, 1], [1, 1], [0, 2]]}, "edges"),  # self-loop
+        ({"edges": [[0, 1], [1, 0], [0, 2]]}, "edges"),  # duplicate
+        ({"edges": [[0, 1, 2]]}, "edges"),
+        ({"edges": [[0, 1.7], [1, 2], [0, 2]]}, "edges"),  # not an agent index
+        ({"edges": [[0, "b"], [1, 2], [0, 2]]}, "edges"),
+        ({"q0": [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [2.0, 0.0, 1.0]]}, "q0"),  # dim 2
+        ({"q0": [[0.0, 0.0], [1.0, 1.0], [2.0]]}, "q0"),  # ragged
+        ({"q0": [0.0, 1.0, 2.0]}, "q0"),
+        ({"q0": [[0.0, 0.0], [1.0, float("nan")], [2.0, 0.0]]}, "q0"),
+        ({"v0": [[0.0, 0.0], [1.0, 1.0]]}, "v0"),
+        ({"distances": None, "shape": [[0.0, 0.0], [1.0, 0.0]]}, "shape"),
+        ({"distances": [300.0, 0.0, 300.0]}, "distances"),
+        ({"distances": [300.0, -5.0, 300.0]}, "distances"),
+        ({"distances": [300.0, float("nan"), 300.0]}, "distances"),
+        ({"distances": [300.0, 300.0]}, "distances"),
+        ({"distances": [300.0, "x", 300.0]}, "distances"),  # not a number
+        ({"distances": [300.0, float("inf"), 300.0]}, "distances"),
+        ({"distances": None}, "distances"),
+        ({"shape": [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]}, "distances"),  # both given
+        ({"dim": None, "q0": [[0.0] * 4, [1.0] * 4, [2.0, 0.0, 1.0, 3.0]]}, "dim"),
     ],
     ids=lambda x: x if isinstance(x, str) else "-".join(x),
 )
-def test_bad_input_names_the_key(kw, key):
-    _expect_error(key, **kw)
+def test_bad_input_names_the_parameter(kw, param):
+    _expect_error(param, **kw)
+
+
+def test_infinite_distance_is_named_in_the_message():
+    """The message names the offending value, not an empty list."""
+    err = _expect_error("distances", distances=[300.0, float("inf"), 300.0])
+    assert "inf" in str(err.value) and "finite" in err.why
 
 
 def test_zero_length_edge_in_shape_is_rejected():
     """Two agents at the same target point give d_k = 0."""
-    _expect_error("graph.distances", distances=None, shape=[[0.0, 0.0], [0.0, 0.0], [1.0, 1.0]])
+    _expect_error("distances", distances=None, shape=[[0.0, 0.0], [0.0, 0.0], [1.0, 1.0]])
 
 
 def test_large_framework_without_certificate_warns(single_thread):

@@ -1,12 +1,49 @@
-"""The core (graphs, disturbances, control, integrate, simulate, metrics, gp) imports neither
-hydra nor matplotlib: only run.py / report.py and plots.py do."""
+"""The package's structure: what the core imports, the import graph, module sizes, and the
+matplotlib backend left alone."""
 
+from __future__ import annotations
+
+import ast
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
-CORE = ["flockgp", "flockgp.graphs", "flockgp.control", "flockgp.simulate", "flockgp.gp"]
+PACKAGE = Path(__file__).resolve().parents[1] / "flockgp"
+CORE = [
+    "flockgp",
+    "flockgp.graphs",
+    "flockgp.control",
+    "flockgp.simulate",
+    "flockgp.metrics",
+    "flockgp.disturbances",
+    "flockgp.gp",
+]
+MAX_LINES = 300
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(PACKAGE.parent).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+MODULES = {_module_name(p): p for p in sorted(PACKAGE.rglob("*.py"))}
+
+
+def _imports(path: Path) -> set[str]:
+    """Every module named by an import statement anywhere in the file (lazy ones included)."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+            names.update(f"{node.module}.{a.name}" for a in node.names)
+    return names
 
 
 @pytest.mark.parametrize("module", CORE)
@@ -20,10 +57,65 @@ def test_core_imports_no_hydra_or_matplotlib(module):
     assert out.stdout.strip() == "", f"{module} pulls in {out.stdout.strip()}"
 
 
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_only_run_imports_hydra(module):
+    hydra = {m for m in _imports(MODULES[module]) if m == "hydra" or m.startswith("hydra.")}
+    assert not hydra or module == "flockgp.run", f"{module} imports {sorted(hydra)}"
+
+
+def test_import_graph_has_no_cycles():
+    graph = {m: {n for n in _imports(p) if n in MODULES and n != m} for m, p in MODULES.items()}
+    # a package's __init__ re-exports its modules; an edge into a package is an edge to it
+    state: dict[str, int] = {}
+
+    def visit(m: str, stack: list[str]) -> None:
+        state[m] = 1
+        for n in sorted(graph[m]):
+            if m.startswith(n + "."):  # a submodule importing its own package's name
+                continue
+            if state.get(n) == 1:
+                raise AssertionError("import cycle: " + " -> ".join([*stack, m, n]))
+            if n not in state:
+                visit(n, [*stack, m])
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [])
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_module_size(module):
+    lines = len(MODULES[module].read_text().splitlines())
+    assert lines <= MAX_LINES, f"{module}: {lines} lines"
+
+
+@pytest.mark.parametrize("backend", ["svg", "pdf"])
+def test_plots_leave_the_backend_alone(backend):
+    """Importing flockgp.plots and making every figure keeps the backend a notebook chose."""
+    code = f"""
+import matplotlib
+matplotlib.use({backend!r})
+from flockgp import plots
+from flockgp.run import compose, run_variants
+runs = run_variants(compose(["graph=triangle", "sim.T=0.2", "compare=[nominal]",
+                             "gp.iters=2", "gp.warm_iters=1", "gp.budget=4"]))
+res = {{k: r.result for k, r in runs.items()}}
+figs = {{**plots.run_figures(res["learning"], "t"), **plots.compare_figures(res, "t")}}
+assert set(figs) >= {{"trajectories", "metrics", "forces", "compare_metrics"}}, set(figs)
+print(matplotlib.get_backend())
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == backend
+
+
 def test_targets_resolve_through_the_package():
     """Re-exports must not shadow the modules that the configs' _target_ paths walk."""
     from hydra.utils import get_class, get_method
 
     assert get_class("flockgp.simulate.SimConfig").__name__ == "SimConfig"
     assert callable(get_method("flockgp.graphs.framework"))
+    assert callable(get_method("flockgp.graphs.henneberg"))
     assert callable(get_method("flockgp.gp.kernels.rbf"))
+    assert get_class("flockgp.gp.learner.GPLearner").__name__ == "GPLearner"

@@ -10,8 +10,9 @@ from _reference import PAPER_DISTURBANCES, nominal_accel_np
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from flockgp.control import FlockingController, closed_loop, from_agent_major, to_agent_major
-from flockgp.integrate import odeint_rk4, rk4_step
+from flockgp.control import FlockingController, closed_loop
+from flockgp.integrate import odeint_rk4, record_count, rk4_step
+from flockgp.layout import from_agent_major, to_agent_major
 from flockgp.simulate import SimConfig, simulate
 
 
@@ -147,6 +148,19 @@ def test_odeint_callback_stops_early():
     assert len(ts) == len(xs) and float(ts[-1]) <= 0.4 + 1e-12
 
 
+@pytest.mark.parametrize(
+    "steps,every,want", [(10, 3, 5), (9, 3, 4), (10, 1, 11), (10, 10, 2), (10, 20, 2), (1, 5, 2)]
+)
+def test_record_count_matches_the_records(steps, every, want):
+    """The initial state, every ``every``-th step, and the last step if it is off the grid."""
+    assert record_count(steps, every) == want
+    A = _matrix("rotation")
+    ts, xs = odeint_rk4(
+        _linear(A), torch.ones(2, dtype=torch.float64), 0.0, 0.1, steps, None, every
+    )
+    assert len(ts) == len(xs) == want
+
+
 # ------------------------------------------------------------------ closed loop vs DOP853
 K_V, K_E = 1.0, 2.0e-5  # conf/controller/nominal.yaml
 
@@ -186,31 +200,31 @@ CASES = [
     ("six", None, "none"),
     ("six", "six", "oracle"),
 ]
-IDS = [f"{g}-{d or 'undisturbed'}-{m}" for g, d, m in CASES]
+IDS = [f"{g}-{d or 'undisturbed'}-{p}" for g, d, p in CASES]
 
 
-@pytest.mark.parametrize("graph,dist_name,model", CASES, ids=IDS)
-def test_simulate_matches_dop853(graph, dist_name, model):
+@pytest.mark.parametrize("graph,dist_name,prior", CASES, ids=IDS)
+def test_simulate_matches_dop853(graph, dist_name, prior):
     """The nominal (and oracle) loop through simulate() vs solve_ivp, 1.5 s at dt = 1e-3."""
     fw = builtin_graph(graph)
     dist = load_disturbance(dist_name) if dist_name else None
-    ctrl = FlockingController(k_v=K_V, k_e=K_E, graph=fw, disturbance=dist, model=model)
+    ctrl = FlockingController(k_v=K_V, k_e=K_E, graph=fw, disturbance=dist, prior=prior)
     sim = SimConfig(T=1.5, dt=1e-3, record_every=100)
     res = simulate(fw, ctrl, dist, sim, progress=False)
     t = res.t.numpy()
     np.testing.assert_allclose(t, np.arange(16) * 0.1, atol=1e-12)
     # the oracle cancels f: its reference is the undisturbed loop
-    q_ref, v_ref = scipy_reference(fw, dist_name if model == "none" else None, 1.5, t)
+    q_ref, v_ref = scipy_reference(fw, dist_name if prior == "none" else None, 1.5, t)
     assert _rel(res.q[:, 0].numpy(), q_ref) < 1e-6
     assert _rel(res.v[:, 0].numpy(), v_ref) < 1e-6
-    assert not res.diverged
+    assert res.status == "ok" and not res.diverged
 
 
 @pytest.mark.parametrize("graph,dist_name", [("tetra", "tetra"), ("six", None)])
 def test_closed_loop_with_odeint_matches_dop853(graph, dist_name):
     """The vector field of closed_loop() integrated by odeint_rk4 directly, batch of 2."""
     fw = builtin_graph(graph)
-    dist = load_disturbance(dist_name).bind(fw.n, fw.dim) if dist_name else None
+    dist = load_disturbance(dist_name).check(fw.n, fw.dim) if dist_name else None
     ctrl = FlockingController(k_v=K_V, k_e=K_E, graph=fw, disturbance=dist)
     q0 = fw.q0.unsqueeze(0).expand(2, -1, -1).clone()
     v0 = fw.v0.unsqueeze(0).expand(2, -1, -1).clone()

@@ -124,7 +124,7 @@ def test_force_rmse_over_second_half(rng):
     )
 
 
-def _result(fw, q, v, t):
+def _result(fw, q, v, t, **kw):
     z = torch.zeros_like(torch.from_numpy(q))
     return SimResult(
         t=t,
@@ -138,6 +138,7 @@ def _result(fw, q, v, t):
         controller="nominal",
         steps=60,
         wall_time_s=2.0,
+        **kw,
     )
 
 
@@ -165,8 +166,36 @@ def test_summary_by_hand(traj):
     assert s["t_final"] == pytest.approx(0.6)
     assert s["steps_per_s"] == pytest.approx(30.0)
     assert s["batch"] == q.shape[1]
-    assert s["diverged"] is False
+    assert s["diverged"] is False and s["diverged_at"] is None
+    assert s["status"] == "ok" and s["error"] is None and s["stopped_at"] is None
+    assert s["controller"] == "nominal"
     assert s["force_rmse"] == 0.0
+    # every objective a sweep may name is a key of the summary (the disturbed-agent RMSE only
+    # where some agent is disturbed: here f_true = 0)
+    assert set(metrics.OBJECTIVES) - {"force_rmse_disturbed"} <= set(s)
+    assert "force_rmse_disturbed" not in s
+
+
+def test_objectives_are_the_enum():
+    assert metrics.OBJECTIVES == tuple(o.value for o in metrics.Objective)
+    assert len(set(metrics.OBJECTIVES)) == len(metrics.OBJECTIVES)
+    assert metrics.Objective("settling_time") is metrics.Objective.settling_time
+
+
+@pytest.mark.parametrize(
+    "status,stopped_at,error",
+    [("diverged", 0.4, None), ("failed", 0.3, "agent 2, batch member 0, output y")],
+)
+def test_summary_of_a_stopped_run(traj, status, stopped_at, error):
+    fw, q, v = traj
+    t = torch.linspace(0.0, 0.6, q.shape[0], dtype=torch.float64)
+    res = _result(fw, q, v, t, status=status, stopped_at=stopped_at, error=error)
+    assert res.diverged == (status == "diverged")
+    assert res.diverged_at == (stopped_at if status == "diverged" else None)
+    s = metrics.summary(res)
+    assert (s["status"], s["stopped_at"], s["error"]) == (status, stopped_at, error)
+    assert s["diverged"] is (status == "diverged")
+    assert s["diverged_at"] == (stopped_at if status == "diverged" else None)
 
 
 def test_series_normalized_lyapunov(traj):

@@ -19,16 +19,18 @@ from _reference import PAPER_DISTURBANCES, disagreement_np, nominal_accel_np, sh
 
 from flockgp.control import FlockingController
 from flockgp.disturbances import Disturbance
-from flockgp.errors import FlockConfigError
+from flockgp.errors import NumericalError, ParameterError
+from flockgp.gp.learner import GPLearner
 from flockgp.graphs import Framework
-from flockgp.simulate import SimConfig, simulate
+from flockgp.metrics import summary
+from flockgp.simulate import DType, SimConfig, simulate
 
 K_V, K_E = 1.0, 2.0e-5  # conf/controller/nominal.yaml
 
 
-def run(fw, dist=None, model="none", **sim_kw):
+def run(fw, dist=None, prior="none", **sim_kw):
     sim_kw.setdefault("record_every", 100)
-    ctrl = FlockingController(k_v=K_V, k_e=K_E, graph=fw, disturbance=dist, model=model)
+    ctrl = FlockingController(k_v=K_V, k_e=K_E, graph=fw, disturbance=dist, prior=prior)
     return simulate(fw, ctrl, dist, SimConfig(**sim_kw), progress=False)
 
 
@@ -67,13 +69,13 @@ DISTURBED = {
 
 
 class Runs:
-    """Lazily computed union runs, one per (model, disturbed, dim)."""
+    """Lazily computed union runs, one per (prior, disturbed, dim)."""
 
     def __init__(self):
         self.cache = {}
 
-    def get(self, model: str, disturbed: bool, dim: int):
-        key = (model, disturbed, dim)
+    def get(self, prior: str, disturbed: bool, dim: int):
+        key = (prior, disturbed, dim)
         if key not in self.cache:
             parts = DISTURBED[dim] if disturbed else [(g, None) for g in UNDISTURBED[dim]]
             fw, dist, slices = union(parts)
@@ -81,20 +83,20 @@ class Runs:
             # (linearised at the target): 60 s covers a fall of 1e4 on each. The nominal law
             # under a disturbance is judged over the default 20 s: later, the alignment set's
             # drift carries the flock to velocities where its force vanishes.
-            T = 20.0 if (model == "none" and disturbed) else 60.0
-            res = run(fw, dist, model, T=T, dt=2e-3, record_every=500)
+            T = 20.0 if (prior == "none" and disturbed) else 60.0
+            res = run(fw, dist, prior, T=T, dt=2e-3, record_every=500)
             self.cache[key] = (res, parts, slices)
         return self.cache[key]
 
-    def case(self, model, disturbed, dim, index):
-        res, parts, slices = self.get(model, disturbed, dim)
-        assert not res.diverged
+    def case(self, prior, disturbed, dim, index):
+        res, parts, slices = self.get(prior, disturbed, dim)
+        assert res.status == "ok" and not res.diverged, (res.status, res.error)
         fw, sl = slices[index]
         q = res.q[:, 0, sl].numpy()
         v = res.v[:, 0, sl].numpy()
         e = shape_error_np(q, fw.edges.numpy(), fw.distances.numpy())
         delta = disagreement_np(v)
-        assert res.t[-1].item() == pytest.approx(20.0 if (model == "none" and disturbed) else 60.0)
+        assert res.t[-1].item() == pytest.approx(20.0 if (prior == "none" and disturbed) else 60.0)
         return e, delta
 
 
@@ -152,13 +154,13 @@ def test_disjoint_union_equals_separate_runs():
 
 
 # ------------------------------------------------------------------ records
-@pytest.mark.parametrize("model", ["none", "oracle"])
+@pytest.mark.parametrize("prior", ["none", "oracle"])
 @pytest.mark.parametrize("name", ["cohesion", "tetra"])
-def test_recorded_signals(name, model):
+def test_recorded_signals(name, prior):
     """u, f_true and f_pred at each record equal the law and the force at the recorded state."""
     ref, graph, n, d = PAPER_DISTURBANCES[name]
     fw = builtin_graph(graph)
-    res = run(fw, load_disturbance(name), model, T=0.3, record_every=25, batch=2)
+    res = run(fw, load_disturbance(name), prior, T=0.3, record_every=25, batch=2)
     R = 13
     for key in ("q", "v", "u", "f_true", "f_pred", "f_std"):
         assert getattr(res, key).shape == (R, 2, n, d), key
@@ -175,15 +177,16 @@ def test_recorded_signals(name, model):
             for r in range(R)
         ]
     )
-    if model == "oracle":
+    if prior == "oracle":
         np.testing.assert_allclose(res.u.numpy(), fb - f, rtol=1e-10, atol=1e-8)
         np.testing.assert_allclose(res.f_pred.numpy(), f, rtol=1e-12, atol=1e-9)
     else:
         np.testing.assert_allclose(res.u.numpy(), fb, rtol=1e-10, atol=1e-8)
         assert float(res.f_pred.abs().max()) == 0.0
     assert float(res.f_std.abs().max()) == 0.0
-    assert res.controller == ("oracle" if model == "oracle" else "nominal")
+    assert res.controller == ("oracle" if prior == "oracle" else "nominal")
     assert res.steps == 300 and res.steps_per_s > 0
+    assert res.status == "ok" and res.stopped_at is None and res.error is None
 
 
 def test_undisturbed_run_records_zero_force():
@@ -241,6 +244,7 @@ def test_float32_run_is_close_to_float64():
     r64 = run(fw, load_disturbance("tetra"), T=0.5, record_every=100)
     r32 = run(fw, load_disturbance("tetra"), T=0.5, record_every=100, dtype="float32")
     assert r32.q.dtype == torch.float32
+    assert r32.u.dtype == r32.f_true.dtype == torch.float32
     q64, q32 = r64.q.numpy(), r32.q.numpy().astype(float)
     assert np.linalg.norm(q32 - q64) / np.linalg.norm(q64) < 1e-4
 
@@ -261,8 +265,10 @@ def test_divergence_keeps_the_records_before_it(kw):
     ctrl = FlockingController(k_v=k_v, k_e=k_e, graph=fw, disturbance=dist)
     sim = SimConfig(T=kw["T"], dt=kw["dt"], record_every=10, max_state=kw["max_state"])
     res = simulate(fw, ctrl, dist, sim, progress=False)
-    assert res.diverged
+    assert res.status == "diverged" and res.diverged
+    assert res.error is None
     assert res.diverged_at is not None and 0 < res.diverged_at < kw["T"]
+    assert res.stopped_at == res.diverged_at
     t = res.t.numpy()
     R = len(t)
     assert R >= 1 and res.q.shape[0] == R and res.u.shape[0] == R and res.f_true.shape[0] == R
@@ -275,42 +281,109 @@ def test_divergence_keeps_the_records_before_it(kw):
     assert res.diverged_at - t[-1] <= 10 * kw["dt"] + 1e-9
 
 
+class _FailingLearner:
+    """A learner whose data switch at ``t_fail`` meets a numerical failure (mu = 0)."""
+
+    sample_every = 0.01
+
+    def __init__(self, n, batch, t_fail):
+        self.n, self.batch, self.t_fail, self.samples = n, batch, t_fail, []
+
+    def measure(self, t, x, y):
+        self.samples.append(t)
+        return True
+
+    def maybe_switch(self, t):
+        if t >= self.t_fail - 1e-9:
+            raise NumericalError(f"Cholesky failed at t={t:.3f}")
+        return False
+
+    def mean(self, x):
+        return torch.zeros_like(x[:, :, 1])
+
+    def mean_std(self, x):
+        return self.mean(x), self.mean(x)
+
+
+def test_numerical_failure_stops_the_run_and_keeps_its_records():
+    fw = builtin_graph("tetra")
+    dist = load_disturbance("tetra")
+    learner = _FailingLearner(fw.n, 1, t_fail=0.1)
+    ctrl = FlockingController(k_v=K_V, k_e=K_E, graph=fw, disturbance=dist, learner=learner)
+    res = simulate(fw, ctrl, dist, SimConfig(T=1.0, record_every=10), progress=False)
+    assert res.status == "failed" and not res.diverged and res.diverged_at is None
+    assert res.stopped_at == pytest.approx(0.1)
+    assert res.error == "Cholesky failed at t=0.100"
+    t = res.t.numpy()
+    R = len(t)
+    assert 10 <= R <= 11 and t[-1] <= res.stopped_at + 1e-12  # every record before it
+    np.testing.assert_allclose(t, np.arange(R) * 0.01, atol=1e-12)
+    for key in ("q", "v", "u", "f_true", "f_pred", "f_std"):
+        assert getattr(res, key).shape == (R, 1, fw.n, fw.dim), key
+    np.testing.assert_allclose(learner.samples, np.arange(1, 11) * 0.01, atol=1e-12)
+    s = summary(res)
+    assert (s["status"], s["error"], s["stopped_at"]) == ("failed", res.error, res.stopped_at)
+    assert s["diverged"] is False and s["diverged_at"] is None
+
+
 # ------------------------------------------------------------------ SimConfig
 @pytest.mark.parametrize(
-    "kw,key",
+    "kw,param",
     [
-        ({"T": 0.0}, "sim.T"),
-        ({"T": -1.0}, "sim.T"),
-        ({"T": math.inf}, "sim.T"),
-        ({"dt": 0.0}, "sim.dt"),
-        ({"dt": -1e-3}, "sim.dt"),
-        ({"dt": math.nan}, "sim.dt"),
-        ({"T": 0.1, "dt": 0.2}, "sim.dt"),
-        ({"record_every": 0}, "sim.record_every"),
-        ({"record_every": 2.5}, "sim.record_every"),
-        ({"batch": 0}, "sim.batch"),
-        ({"perturb_q": -1.0}, "sim.perturb_q"),
-        ({"perturb_v": -1.0}, "sim.perturb_v"),
-        ({"max_state": 0.0}, "sim.max_state"),
-        ({"dtype": "float16"}, "sim.dtype"),
-        ({"T": "long"}, "sim.T"),
+        ({"T": 0.0}, "T"),
+        ({"T": -1.0}, "T"),
+        ({"T": math.inf}, "T"),
+        ({"dt": 0.0}, "dt"),
+        ({"dt": -1e-3}, "dt"),
+        ({"dt": math.nan}, "dt"),
+        ({"T": 0.1, "dt": 0.2}, "dt"),
+        ({"record_every": 0}, "record_every"),
+        ({"record_every": 2.5}, "record_every"),
+        ({"batch": 0}, "batch"),
+        ({"perturb_q": -1.0}, "perturb_q"),
+        ({"perturb_v": -1.0}, "perturb_v"),
+        ({"max_state": 0.0}, "max_state"),
+        ({"dtype": "float16"}, "dtype"),
+        ({"T": "long"}, "T"),
     ],
     ids=lambda x: x if isinstance(x, str) else "-".join(f"{k}={v}" for k, v in x.items()),
 )
-def test_bad_sim_config(kw, key):
-    with pytest.raises(FlockConfigError) as info:
+def test_bad_sim_config(kw, param):
+    with pytest.raises(ParameterError) as info:
         SimConfig(**kw)
-    assert info.value.key == key
+    assert info.value.param == param
+    assert str(info.value).startswith(f"{param}=")
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA present: the device is valid")
 def test_cuda_device_without_cuda():
-    with pytest.raises(FlockConfigError) as info:
+    with pytest.raises(ParameterError) as info:
         SimConfig(device="cuda")
-    assert info.value.key == "sim.device"
+    assert info.value.param == "device"
+    assert str(info.value).startswith("device=")
 
 
 def test_sim_config_steps():
     assert SimConfig().steps == 20000
     assert SimConfig(T=0.3, dt=0.1).steps == 3
     assert SimConfig(batch=4.0).batch == 4
+
+
+@pytest.mark.parametrize(
+    "dtype,want",
+    [("float64", torch.float64), ("float32", torch.float32), (DType.float32, torch.float32)],
+)
+def test_sim_config_dtype(dtype, want):
+    sim = SimConfig(dtype=dtype)
+    assert isinstance(sim.dtype, DType) and sim.dtype.value == str(want).removeprefix("torch.")
+    assert sim.torch_dtype == want
+
+
+def test_learner_batch_must_match_the_run():
+    """The loop refuses a controller whose learner was made for another batch size."""
+    fw = builtin_graph("triangle")
+    learner = GPLearner(n=fw.n, batch=2, dim=fw.dim)
+    ctrl = FlockingController(graph=fw, learner=learner, batch=2)
+    with pytest.raises(ParameterError) as info:
+        simulate(fw, ctrl, None, SimConfig(T=0.01, batch=3), progress=False)
+    assert info.value.param == "batch"

@@ -1,6 +1,6 @@
-# f_hat = f, the true disturbance: the paper's "nominal control law with known model".
+# f_hat = f, the plant's own disturbance: the paper's "nominal control law with known model".
 defaults:
   - nominal
   - _self_
 name: oracle
-model: oracle
+prior: oracle

@@ -1,4 +1,4 @@
-# Paper sec. 5.1, losses in alignment (agent 1):
+# Paper, Section 5 (3 agents in 2D): losses in alignment (agent 1):
 #   f_1(v_1) = [-300 sin(0.01 v_{1,y}) - 100, -300 sin(0.01 v_{1,x}) - 100]
 _target_: flockgp.disturbances.Disturbance
 name: alignment

@@ -1,4 +1,4 @@
-# Paper sec. 5.1, the variant of Fig. 2b (agent 1):
+# Paper, Section 5 (3 agents in 2D): the variant of Fig. 2b (agent 1):
 #   f_1(v_1) = [-200 sin(0.01 v_{1,y}), -200 sin(0.01 v_{1,x})]   (paper's "v_{1,X}" read as v_{1,x})
 _target_: flockgp.disturbances.Disturbance
 name: alignment200

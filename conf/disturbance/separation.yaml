@@ -1,4 +1,4 @@
-# Paper sec. 5.1, separation (agents 2 and 3; a collision under the nominal law):
+# Paper, Section 5 (3 agents in 2D): separation (agents 2 and 3; a collision under the nominal law):
 #   f_2(v_2) = [-30 sin(0.01 v_{2,y}), 100 sin(0.01 v_{2,x}) + 50]
 #   f_3(v_3) = [-300 sin(0.01 v_{3,x}) - 200, 300]
 # The paper writes f_2(v_1) with v_1's components; the model is f_i(q_i, v_i), so agent 2's own

@@ -1,9 +1,9 @@
 # @package _global_
-# Paper sec. 5.2, 6 agents in 2D (agents 1, 3, 4 disturbed).
-# Runs the three variants of the paper's figures: the learning law (the main run, eq.
-# control-law), and beside it the nominal law with known model (known: f_hat = f) and with
-# unknown model (nominal: f_hat = mu = 0), in compare/<variant>/; the comparison figures are in
-# figures/.
+# Paper, Section 5, 6 agents in 2D (agents 1, 3, 4 disturbed).
+# Runs the three variants of the paper's figures: the learning law of Theorem 1 (the main run,
+# eq. (17)), and beside it the controller presets `known` (the nominal law with known model,
+# f_hat = f) and `nominal` (unknown model, f_hat = mu = 0), in compare/<variant>/; the
+# comparison figures are in figures/.
 defaults:
   - override /graph: six
   - override /disturbance: six

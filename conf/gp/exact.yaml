@@ -1,4 +1,4 @@
-# One exact GP per agent and output dimension (eq. control-law), hyperparameters by the exact
+# One exact GP per agent and output dimension (eq. (17)), hyperparameters by the exact
 # marginal likelihood. The paper gives neither sampling period, budget, noise nor fitting.
 _target_: flockgp.gp.learner.GPLearner
 _partial_: true
@@ -8,8 +8,8 @@ inputs: velocity     # state = p_i = [q_i, v_i] as in the paper | velocity | pos
 budget: 200          # at most this many points per agent (the data-budget ablation axis)
 inducing: 50         # M, for sgpr / svgp
 noise_std: 1.0       # std of the Gaussian measurement noise added to y_i
-sample_every: 0.025  # [s] between measurements, eq. (for:dataset)
-update_every: 0.05   # [s] between data switches until the budget is full (Assumption 1)
+sample_every: 0.025  # [s] between measurements, the data set (10)
+update_every: 0.05   # [s] between data switches until the budget is full (Assumption 2)
 first_update: 0.05   # [s] of the first switch; null: update_every
 refit_growth: 2.0    # refit hyperparameters (ML) when the data grew by this factor, and on the
                      # full budget; other switches recompute the posterior only (1.0: always)

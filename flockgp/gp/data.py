@@ -1,12 +1,12 @@
-"""Online training data D_{i,m(t)} (eq. for:dataset) with a finite budget (Assumption ass:1).
+"""Online training data D_{i,m(t)}, eq. (10), with a finite budget (Assumption 2).
 
-Every call of :meth:`OnlineDataset.add` appends one sample per agent (one pair (p_i, y_i) for
-every batch member and agent), so the data of all agents keep the same length m and the batch
-of GPs stays rectangular. Storage for ``budget`` samples is preallocated. Once ``budget`` samples
-are held, :meth:`add` stores nothing and returns False: m(t) stops changing, so the data set
-switches only finitely often, as Assumption ass:1 requires.
+Every call of :meth:`OnlineDataset.add` appends one sample per GP batch entry (one pair
+(p_i, y_i) for every agent and batch member), so all data sets keep the same length m and the
+batch of GPs stays rectangular. Storage for ``budget`` samples is preallocated. Once ``budget``
+samples are held, :meth:`add` stores nothing and returns False: m(t) stops changing, so the data
+set switches only finitely often, as Assumption 2 requires.
 
-A sample in which any value (of any batch member, agent or column) is NaN or infinite is dropped
+A sample in which any value (of any agent, batch member or column) is NaN or infinite is dropped
 for the whole batch, with a warning, which keeps the batch rectangular.
 """
 
@@ -17,33 +17,19 @@ import warnings
 import torch
 from torch import Tensor
 
-from flockgp.errors import FlockConfigError
+from flockgp.errors import check_count
 
-__all__ = ["OnlineDataset", "check_count"]
-
-
-def check_count(key: str, value: object) -> int:
-    """Return ``value`` as a positive int, else raise :class:`FlockConfigError` naming ``key``."""
-    if isinstance(value, bool):
-        raise FlockConfigError(key, value, "must be a positive integer")
-    try:
-        x = int(value)  # type: ignore[arg-type]
-        ok = x == float(value) and x > 0  # type: ignore[arg-type]
-    except (TypeError, ValueError, OverflowError):
-        ok = False
-    if not ok:
-        raise FlockConfigError(key, value, "must be a positive integer")
-    return x
+__all__ = ["OnlineDataset"]
 
 
 class OnlineDataset:
-    """Preallocated buffer of GP training data for a batch of agents.
+    """Preallocated buffer of GP training data.
 
     Args:
-        batch_shape: leading shape, usually (B, n) for B scenarios of n agents.
+        batch_shape: leading shape, (n, B) in the loop's layout.
         input_dim: p, the number of GP input columns.
         output_dim: d, the number of outputs (one GP each).
-        budget: the most samples held per agent (config key ``gp.budget``).
+        budget: the most samples held per data set.
         dtype, device: of the storage.
     """
 
@@ -57,22 +43,19 @@ class OnlineDataset:
         device: torch.device | str | None = None,
     ):
         self.batch_shape = torch.Size(batch_shape)
-        self.input_dim = check_count("gp.input_dim", input_dim)
-        self.output_dim = check_count("gp.output_dim", output_dim)
-        self.budget = check_count("gp.budget", budget)
-        self._X = torch.zeros(
-            *self.batch_shape, self.budget, self.input_dim, dtype=dtype, device=device
-        )
-        self._Y = torch.zeros(
-            *self.batch_shape, self.budget, self.output_dim, dtype=dtype, device=device
-        )
+        self.input_dim = check_count("input_dim", input_dim)
+        self.output_dim = check_count("output_dim", output_dim)
+        self.budget = check_count("budget", budget)
+        z = dict(dtype=dtype, device=device)
+        self._X = torch.zeros(*self.batch_shape, self.budget, self.input_dim, **z)
+        self._Y = torch.zeros(*self.batch_shape, self.budget, self.output_dim, **z)
         self._m = 0
         #: number of samples dropped because they held NaN or inf
         self.dropped = 0
 
     @property
     def m(self) -> int:
-        """Number of samples held per agent."""
+        """Number of samples held per data set."""
         return self._m
 
     @property
@@ -90,7 +73,7 @@ class OnlineDataset:
         return self._Y[..., : self._m, :]
 
     def add(self, x: Tensor, y: Tensor) -> bool:
-        """Append one sample per agent; x (*batch_shape, p), y (*batch_shape, d).
+        """Append one sample per data set; x (*batch_shape, p), y (*batch_shape, d).
 
         Returns True if the sample was stored, False if the budget is full or the sample held a
         NaN/inf (then it is dropped for the whole batch, with a warning).

@@ -1,46 +1,45 @@
-"""GP input features p_i built from the agent state (q_i, v_i).
+"""GP inputs p_i built from the agent state (q_i, v_i), eq. (8) and the data set (10).
 
-The paper's GP inputs are p_i = [q_i, v_i] (eq. estimation-error, eq. for:dataset). Because the
-flock translates, positions leave the region where data were taken, so the input set is a choice:
-``"state"`` (the paper's p_i, 2d columns), ``"velocity"`` (v_i, d columns) or ``"position"``
-(q_i, d columns).
+The paper's GP inputs are p_i = [q_i, v_i]. Because the flock translates, positions leave the
+region where data were taken, so the input set is a choice: ``state`` (the paper's p_i, 2d
+columns), ``velocity`` (v_i, d columns) or ``position`` (q_i, d columns).
 """
 
 from __future__ import annotations
 
-import torch
+from enum import Enum
+
 from torch import Tensor
 
-from flockgp.errors import FlockConfigError
+from flockgp.errors import check_choice
 
-__all__ = ["INPUTS", "gp_inputs", "input_dim"]
-
-#: Number of input columns per space dimension for each choice of ``gp.inputs``.
-INPUTS = {"state": 2, "velocity": 1, "position": 1}
+__all__ = ["Inputs", "gp_inputs", "input_dim"]
 
 
-def _check(inputs: str) -> str:
-    if inputs not in INPUTS:
-        raise FlockConfigError("gp.inputs", inputs, f"must be one of {sorted(INPUTS)}")
-    return inputs
+class Inputs(str, Enum):
+    """Which part of the agent state the GPs see."""
+
+    velocity = "velocity"
+    state = "state"
+    position = "position"
 
 
-def input_dim(inputs: str, dim: int) -> int:
+def input_dim(inputs: Inputs, dim: int) -> int:
     """Number of GP input columns p for ``inputs`` in R^dim."""
-    return INPUTS[_check(inputs)] * int(dim)
+    return (2 if check_choice("inputs", inputs, Inputs) is Inputs.state else 1) * int(dim)
 
 
-def gp_inputs(q: Tensor, v: Tensor, inputs: str = "velocity") -> Tensor:
-    """GP inputs of every agent, shape (B, n, p), from q, v of shape (B, n, d).
+def gp_inputs(x: Tensor, inputs: Inputs) -> Tensor:
+    """GP inputs (..., p) of the stacked state x = [q, v] of shape (..., 2, d).
 
-    ``"velocity"`` and ``"position"`` return the input tensor itself (no copy: this runs in the
-    RK4 hot path); ``"state"`` concatenates [q, v] along the last axis.
+    No copy (this runs in every RK4 stage): ``velocity`` and ``position`` are views of x, and
+    ``state`` is x flattened over its last two axes, [q_1..q_d, v_1..v_d], a view where x is
+    contiguous.
     """
-    if inputs == "velocity":
-        return v
-    if inputs == "position":
-        return q
-    if inputs == "state":
-        return torch.cat((q, v), dim=-1)
-    _check(inputs)
-    raise AssertionError("unreachable")
+    if not isinstance(inputs, Inputs):
+        inputs = check_choice("inputs", inputs, Inputs)
+    if inputs is Inputs.velocity:
+        return x[..., 1, :]
+    if inputs is Inputs.position:
+        return x[..., 0, :]
+    return x.flatten(-2)

@@ -8,7 +8,7 @@ batched tensor ops (squared distances by one ``baddbmm``). ScaleKernel, Additive
 ProductKernel combine their children. Any other kernel falls back to ``kernel.forward(x1, x2)``
 under ``torch.no_grad()``.
 
-Shapes: the test input x is (*batch, p) with batch = (B, n); a GP batch is (*batch, d); the
+Shapes: the test input x is (*batch, p) with batch = (n, B); a GP batch is (*batch, d); the
 points Z are (*batch, d, M, p) in normalized coordinates; cross(x) returns (*batch, d, M).
 """
 
@@ -23,7 +23,7 @@ from torch import Tensor
 
 from flockgp.gp.normalize import Affine
 
-__all__ = ["FrozenKernel", "freeze"]
+__all__ = ["FrozenKernel", "Scaled", "freeze"]
 
 
 class FrozenKernel:
@@ -121,16 +121,16 @@ class _RQ(_Stationary):
         return self._r2(x).mul_(self.inv2alpha).add_(1.0).pow_(self.neg_alpha)
 
 
-class _Scale(FrozenKernel):
+class Scaled(FrozenKernel):
     def __init__(self, child: FrozenKernel, outputscale: Tensor):
-        self.child, self.s = child, outputscale.detach().unsqueeze(-1)
+        self.child, self.outputscale = child, outputscale.detach().unsqueeze(-1)
         self.fast = child.fast
 
     def cross(self, x):
-        return self.child.cross(x).mul_(self.s)
+        return self.child.cross(x).mul_(self.outputscale)
 
     def diag(self, x):
-        return self.child.diag(x) * self.s.squeeze(-1)
+        return self.child.diag(x) * self.outputscale.squeeze(-1)
 
 
 class _Combine(FrozenKernel):
@@ -185,7 +185,7 @@ def freeze(kernel: gpytorch.kernels.Kernel, x_norm: Affine, z: Tensor) -> Frozen
     k = gpytorch.kernels
     z = z.detach()
     if isinstance(kernel, k.ScaleKernel) and kernel.active_dims is None:
-        return _Scale(freeze(kernel.base_kernel, x_norm, z), kernel.outputscale)
+        return Scaled(freeze(kernel.base_kernel, x_norm, z), kernel.outputscale)
     if isinstance(kernel, k.AdditiveKernel | k.ProductKernel) and kernel.active_dims is None:
         children = [freeze(c, x_norm, z) for c in kernel.kernels]
         return _Combine(children, product=isinstance(kernel, k.ProductKernel))

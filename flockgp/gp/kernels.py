@@ -1,8 +1,8 @@
 """Kernel constructors usable as Hydra ``_target_``s with ``_partial_: true``.
 
-Each is a factory ``f(batch_shape=..., ard_num_dims=...) -> gpytorch Kernel``; the GP learner
-fills in batch_shape (B, n, d) and ard_num_dims (p) at run time. The paper picks identical
-kernels for every agent and output (section sec3) and uses the squared exponential one; every
+Each is a factory ``f(batch_shape=..., ard_num_dims=...) -> gpytorch Kernel``; the GP model
+fills in batch_shape (n, B, d) and ard_num_dims (p) at run time. The paper picks identical
+kernels for every agent and output (Section 3) and uses the squared exponential one; every
 GP still gets its own hyperparameters.
 """
 
@@ -13,7 +13,9 @@ from collections.abc import Callable, Iterable
 import gpytorch
 import torch
 
-__all__ = ["matern", "product", "rbf", "rq", "sum_"]
+from flockgp.errors import ParameterError
+
+__all__ = ["make_kernel", "matern", "product", "rbf", "rq", "sum_"]
 
 KernelFactory = Callable[..., gpytorch.kernels.Kernel]
 
@@ -44,9 +46,7 @@ def rq(batch_shape=(), ard_num_dims=None) -> gpytorch.kernels.Kernel:
 def _build(kernels: Iterable[KernelFactory], batch_shape, ard_num_dims):
     built = [k(batch_shape=batch_shape, ard_num_dims=ard_num_dims) for k in kernels]
     if not built:
-        from flockgp.errors import FlockConfigError
-
-        raise FlockConfigError("kernel.kernels", [], "needs at least one kernel factory")
+        raise ParameterError("kernels", [], "needs at least one kernel factory")
     return built
 
 
@@ -58,3 +58,13 @@ def sum_(batch_shape=(), ard_num_dims=None, kernels=()) -> gpytorch.kernels.Kern
 def product(batch_shape=(), ard_num_dims=None, kernels=()) -> gpytorch.kernels.Kernel:
     """Product of already-scaled kernels, each given as a factory."""
     return gpytorch.kernels.ProductKernel(*_build(kernels, batch_shape, ard_num_dims))
+
+
+def make_kernel(factory, batch_shape, ard_num_dims: int) -> gpytorch.kernels.Kernel:
+    """Call a kernel factory ``factory(batch_shape=..., ard_num_dims=...)``, check the result."""
+    if isinstance(factory, gpytorch.kernels.Kernel) or not callable(factory):
+        raise ParameterError("kernel", factory, "must be a kernel factory (Hydra `_partial_`)")
+    kernel = factory(batch_shape=torch.Size(batch_shape), ard_num_dims=int(ard_num_dims))
+    if not isinstance(kernel, gpytorch.kernels.Kernel):
+        raise ParameterError("kernel", kernel, "the factory did not return a gpytorch Kernel")
+    return kernel

@@ -2,7 +2,7 @@
 
 Inputs are standardized per agent and input column, targets per agent and output, so that a
 zero-mean GP with unit-order hyperparameters fits any scale of force (the paper sets the mean
-function to zero, section sec3).
+function to zero, Section 3).
 """
 
 from __future__ import annotations

@@ -1,61 +1,115 @@
-"""Bad configuration values raise FlockConfigError naming the config key."""
+"""Bad parameter values raise ParameterError naming the parameter; a Cholesky that fails even
+with the largest jitter is a NumericalError naming the GP."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
-from flockgp.errors import FlockConfigError
-from flockgp.gp import GPCholeskyError, GPLearner, OnlineDataset, gp_inputs, robust_cholesky
+from flockgp.errors import NumericalError, ParameterError
+from flockgp.gp import (
+    GPCholeskyError,
+    GPLearner,
+    Inputs,
+    OnlineDataset,
+    gp_inputs,
+    input_dim,
+    robust_cholesky,
+)
 
 DT = torch.float64
+SIZES = {"n": 2, "batch": 1, "dim": 2}
 
 
 @pytest.mark.parametrize(
-    ("kwargs", "key"),
+    ("kwargs", "param"),
     [
-        ({"budget": 0}, "gp.budget"),
-        ({"budget": 2.5}, "gp.budget"),
-        ({"inducing": -3}, "gp.inducing"),
-        ({"noise_std": 0.0}, "gp.noise_std"),
-        ({"noise_std": float("nan")}, "gp.noise_std"),
-        ({"sample_every": -0.05}, "gp.sample_every"),
-        ({"update_every": 0}, "gp.update_every"),
-        ({"first_update": -1.0}, "gp.first_update"),
-        ({"model": "vfe"}, "gp.model"),
-        ({"inputs": "acceleration"}, "gp.inputs"),
-        ({"optimizer": "sgd"}, "gp.optimizer"),
-        ({"iters": 0}, "gp.iters"),
-        ({"lr": -1.0}, "gp.lr"),
-        ({"jitter": 0.0}, "gp.jitter"),
-        ({"jitter": 0.5}, "gp.jitter"),
-        ({"kernel": 3}, "gp.kernel"),
-        ({"kernel": lambda **kw: "not a kernel"}, "gp.kernel"),
-        ({"dtype": "int32"}, "sim.dtype"),
+        ({"budget": 0}, "budget"),
+        ({"budget": 2.5}, "budget"),
+        ({"inducing": -3}, "inducing"),
+        ({"noise_std": 0.0}, "noise_std"),
+        ({"noise_std": float("nan")}, "noise_std"),
+        ({"sample_every": -0.05}, "sample_every"),
+        ({"update_every": 0}, "update_every"),
+        ({"first_update": -1.0}, "first_update"),
+        ({"refit_growth": 0.5}, "refit_growth"),
+        ({"model": "vfe"}, "model"),
+        ({"inputs": "acceleration"}, "inputs"),
+        ({"optimizer": "sgd"}, "optimizer"),
+        ({"iters": 0}, "iters"),
+        ({"warm_iters": 0}, "warm_iters"),
+        ({"lr": -1.0}, "lr"),
+        ({"jitter": 0.0}, "jitter"),
+        ({"jitter": 0.5}, "jitter"),
+        ({"kernel": 3}, "kernel"),
+        ({"kernel": lambda **kw: "not a kernel"}, "kernel"),
+        ({"dtype": "int32"}, "dtype"),
+        ({"n": 0}, "n"),
+        ({"batch": 1.5}, "batch"),
+        ({"dim": 0}, "dim"),
     ],
 )
-def test_bad_config_raises_naming_key(kwargs, key):
-    with pytest.raises(FlockConfigError) as info:
-        GPLearner(**kwargs, batch_shape=(1, 2), dim=2)
-    assert info.value.key == key
-    assert str(info.value).startswith(f"{key}=")
+def test_bad_parameter_raises_naming_it(kwargs, param):
+    with pytest.raises(ParameterError) as info:
+        GPLearner(**{**SIZES, **kwargs})
+    assert isinstance(info.value, ValueError)
+    assert info.value.param == param
+    assert str(info.value).startswith(f"{param}=")
 
 
-def test_dataset_and_features_keys():
-    with pytest.raises(FlockConfigError, match=r"^gp\.budget="):
+def test_dataset_budget_names_param():
+    with pytest.raises(ParameterError, match=r"^budget=") as info:
         OnlineDataset((1, 2), 2, 2, budget=0)
-    with pytest.raises(FlockConfigError, match=r"^gp\.inputs="):
-        gp_inputs(torch.zeros(1, 2, 2), torch.zeros(1, 2, 2), "speed")
+    assert info.value.param == "budget"
 
 
-def test_cholesky_failure_names_agent_and_jitter():
+@pytest.mark.parametrize(
+    "call",
+    [
+        pytest.param(lambda: gp_inputs(torch.zeros(1, 2, 2, 2), "speed"), id="gp_inputs"),
+        pytest.param(lambda: input_dim("speed", 2), id="input_dim"),
+    ],
+)
+def test_bad_inputs_choice_names_param(call):
+    with pytest.raises(ParameterError, match=r"^inputs=") as info:
+        call()
+    assert info.value.param == "inputs"
+
+
+def test_cholesky_failure_names_agent_member_output_and_jitter():
+    """A (n, B, d) = (1, 2, 2) batch whose GP (agent 0, member 1, output 0) is indefinite."""
     a = torch.eye(3, dtype=DT).repeat(1, 2, 2, 1, 1)
     a[0, 1, 0] = torch.tensor([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]], dtype=DT)
     with pytest.raises(GPCholeskyError) as info:
         robust_cholesky(a)
-    assert isinstance(info.value, FlockConfigError) and info.value.key == "gp.jitter"
-    assert "agent 1, output 0" in str(info.value) and "1e-02" in str(info.value)
-    assert info.value.index == (0, 1, 0)
+    err = info.value
+    assert isinstance(err, NumericalError) and isinstance(err, RuntimeError)
+    assert not isinstance(err, ValueError)
+    assert err.index == (0, 1, 0) and err.what == "K + s^2 I"
+    assert err.jitter == pytest.approx(1e-2, rel=1e-9)
+    assert str(err) == (
+        "Cholesky of K + s^2 I failed for the GP of agent 1, batch member 1, output x even "
+        "with relative jitter 1e-02; raise the noise std or the jitter, lower the budget, or "
+        "check the data for duplicates and NaN"
+    )
+
+
+@pytest.mark.parametrize(("out", "axis"), [(1, "y"), (2, "z")])
+def test_cholesky_failure_names_output_axis(out, axis):
+    a = torch.eye(2, dtype=DT).repeat(3, 1, 3, 1, 1)  # (n, B, d) = (3, 1, 3)
+    a[2, 0, out] = torch.tensor([[1.0, -3.0], [-3.0, 1.0]], dtype=DT)
+    with pytest.raises(
+        GPCholeskyError, match=f"for the GP of agent 3, batch member 0, output {axis} "
+    ):
+        robust_cholesky(a, what="K_uu")
+
+
+def test_cholesky_failure_of_generic_batch_names_index():
+    a = torch.eye(2, dtype=DT).repeat(2, 2, 1, 1)  # a (2, 2) batch, not (n, B, d)
+    a[1, 0] = torch.tensor([[1.0, 3.0], [3.0, 1.0]], dtype=DT)
+    with pytest.raises(GPCholeskyError, match=r"for the GP of batch index \(1, 0\) ") as info:
+        robust_cholesky(a, what="K_uu")
+    assert info.value.index == (1, 0) and str(info.value).startswith("Cholesky of K_uu failed")
 
 
 def test_cholesky_jitter_rescues_singular_matrix():
@@ -86,6 +140,8 @@ def test_hydra_nested_partial_kernel_config():
             },
         }
     )
-    learner = instantiate(cfg)(batch_shape=(2, 3), dim=3)
-    assert learner.kernel.batch_shape == torch.Size([2, 3, 3])
+    learner = instantiate(cfg)(n=3, batch=2, dim=3)
+    assert learner.model.kernel.batch_shape == torch.Size([3, 2, 3])  # (n, B, d)
+    assert learner.model.gp_shape == torch.Size([3, 2, 3])
+    assert learner.inputs is Inputs.velocity and learner.input_dim == 3
     assert learner.posterior.kernel.fast

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from flockgp.gp import GPLearner, OnlineDataset, gp_inputs, input_dim
+from flockgp.gp import GPLearner, Inputs, OnlineDataset, gp_inputs, input_dim
+from flockgp.io import gp_report
+from flockgp.layout import to_agent_major
 
 DT = torch.float64
 
@@ -50,13 +52,19 @@ def test_wrong_shape_raises():
         ds.add(torch.zeros(1, 3, 2, dtype=DT), torch.zeros(1, 3, 2, dtype=DT))
 
 
-@pytest.mark.parametrize(("inputs", "p"), [("state", 6), ("velocity", 3), ("position", 3)])
-def test_gp_inputs(inputs, p, gen):
+@pytest.mark.parametrize("as_name", [False, True], ids=["member", "name"])
+@pytest.mark.parametrize(
+    ("inputs", "p"), [(Inputs.state, 6), (Inputs.velocity, 3), (Inputs.position, 3)]
+)
+def test_gp_inputs(inputs, p, as_name, gen):
+    """GP inputs of the agent-major state x (n, B, 2, d); Inputs is a str enum, so its value
+    names the same choice."""
     q = torch.randn(2, 4, 3, generator=gen, dtype=DT)
     v = torch.randn(2, 4, 3, generator=gen, dtype=DT)
-    x = gp_inputs(q, v, inputs)
-    assert x.shape == (2, 4, p) and input_dim(inputs, 3) == p
-    expect = {"state": torch.cat([q, v], -1), "velocity": v, "position": q}[inputs]
+    choice = inputs.value if as_name else inputs
+    x = gp_inputs(torch.stack((q, v), -2), choice)
+    assert x.shape == (2, 4, p) and input_dim(choice, 3) == p
+    expect = {"state": torch.cat([q, v], -1), "velocity": v, "position": q}[inputs.value]
     torch.testing.assert_close(x, expect, rtol=0, atol=0)
 
 
@@ -65,22 +73,24 @@ def test_gp_inputs(inputs, p, gen):
 )
 def test_finitely_many_switches(budget, update_every, sample_every, gen):
     """A switch needs new data; once the budget is full and fitted, switching stops."""
+    n, B, d = 2, 1, 2
     learner = GPLearner(
         budget=budget,
         iters=2,
         update_every=update_every,
         sample_every=sample_every,
-        batch_shape=(1, 2),
-        dim=2,
+        n=n,
+        batch=B,
+        dim=d,
         seed=0,
     )
     steps = 400  # 20 s at dt = 0.05
     for k in range(steps):
         t = k * sample_every
-        v = torch.randn(1, 2, 2, generator=gen, dtype=DT)
-        learner.measure(t, torch.zeros_like(v), v, torch.sin(v))
+        v = torch.randn(n, B, d, generator=gen, dtype=DT)
+        learner.measure(t, torch.stack((torch.zeros_like(v), v), -2), torch.sin(v))
         learner.maybe_switch(t)
-    s = learner.state_dict_summary()
+    s, arrays = gp_report(learner)
     assert learner.data.m == budget
     assert 1 <= s["switches"] <= budget - 1
     # the last switch happened right after the budget filled, never later
@@ -89,41 +99,56 @@ def test_finitely_many_switches(budget, update_every, sample_every, gen):
     assert np.all(np.diff(s["switch_times"]) >= update_every - 1e-9)
     assert not learner.maybe_switch(1e6)
     assert learner.switches == s["switches"]
-    arrays = learner.arrays()
-    assert arrays["X"].shape == (1, 2, budget, 2) and arrays["t"].shape == (budget,)
-    assert arrays["lengthscale"].shape == (1, 2, 2, 2)
+    # gp.npz arrays are batch-major: X (B, n, m, p), t (m,), lengthscale (B, n, d, p)
+    assert arrays["X"].shape == (B, n, budget, d) and arrays["t"].shape == (budget,)
+    assert arrays["lengthscale"].shape == (B, n, d, d)
+    np.testing.assert_array_equal(arrays["X"], learner.data.X.transpose(0, 1).numpy())
+    np.testing.assert_array_equal(arrays["t"], np.asarray(learner.sample_times))
 
 
-def test_measurement_noise_is_seeded(gen):
+def test_measurement_noise_is_seeded():
     """Same seed, same noisy targets; noise_std scales the added noise."""
     ys = []
     for seed in (7, 7, 8):
-        learner = GPLearner(noise_std=0.5, budget=50, batch_shape=(1, 2), dim=2, seed=seed)
+        learner = GPLearner(noise_std=0.5, budget=50, n=2, batch=1, dim=2, seed=seed)
+        q, v = torch.zeros(1, 2, 2, dtype=DT), torch.ones(1, 2, 2, dtype=DT)  # (B, n, d)
         for k in range(50):
-            learner.measure(
-                0.05 * k,
-                torch.zeros(1, 2, 2, dtype=DT),
-                torch.ones(1, 2, 2, dtype=DT),
-                torch.zeros(1, 2, 2, dtype=DT),
-            )
+            learner.measure(0.05 * k, to_agent_major(q, v), torch.zeros(2, 1, 2, dtype=DT))
         ys.append(learner.data.Y.clone())
     torch.testing.assert_close(ys[0], ys[1], rtol=0, atol=0)
     assert not torch.equal(ys[0], ys[2])
     assert abs(float(ys[0].std()) - 0.5) < 0.1
+    assert bool((learner.data.X == 1.0).all())  # the velocity inputs, stored as given
 
 
 def test_too_few_points_gives_prior_with_warning():
-    learner = GPLearner(batch_shape=(1, 3), dim=2)
-    q = torch.zeros(1, 3, 2, dtype=DT)
+    learner = GPLearner(n=3, batch=1, dim=2)
+    x = torch.zeros(3, 1, 2, 2, dtype=DT)  # (n, B, 2, d)
     # before any fit: the prior, silently
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        assert torch.equal(learner.mean(q, q), torch.zeros(1, 3, 2, dtype=DT))
+        assert torch.equal(learner.mean(x), torch.zeros(3, 1, 2, dtype=DT))
     with pytest.warns(RuntimeWarning, match="prior"):
-        learner.fit_offline(torch.ones(1, 3, 1, 2, dtype=DT), torch.ones(1, 3, 1, 2, dtype=DT))
-    mean, std = learner.mean_std(q, q)
+        learner.fit_offline(torch.ones(3, 1, 1, 2, dtype=DT), torch.ones(3, 1, 1, 2, dtype=DT))
+    mean, std = learner.mean_std(x)
+    assert mean.shape == std.shape == (3, 1, 2)
     assert torch.equal(mean, torch.zeros_like(mean)) and bool((std > 0).all())
     # the online loop does not switch with fewer than 2 points
-    online = GPLearner(batch_shape=(1, 3), dim=2, update_every=0.1)
-    online.measure(0.0, q, q, q)
+    online = GPLearner(n=3, batch=1, dim=2, update_every=0.1)
+    online.measure(0.0, x, x[:, :, 0])
     assert not online.maybe_switch(5.0)
+
+
+def test_fit_offline_stores_data_in_learner_dtype():
+    """fit_offline keeps the learner's dtype (as the online data set does): float32 data on a
+    float64 learner fit as their float64 values."""
+    gen = torch.Generator().manual_seed(2)
+    X = torch.randn(2, 1, 10, 2, generator=gen, dtype=torch.float32)
+    Y = torch.sin(X)
+    x = torch.zeros(2, 1, 2, 2, dtype=DT)
+    ref = GPLearner(n=2, batch=1, dim=2, iters=3)
+    ref.fit_offline(X.double(), Y.double())
+    learner = GPLearner(n=2, batch=1, dim=2, iters=3)
+    learner.fit_offline(X, Y)
+    assert learner.data.X.dtype == learner.data.Y.dtype == DT
+    torch.testing.assert_close(learner.mean(x), ref.mean(x), rtol=0, atol=0)

@@ -13,6 +13,23 @@ from flockgp.run import compose, run_config
 
 KERNELS = ["rbf", "matern", "matern12", "matern32", "rq", "sum", "product"]
 MODELS = ["exact", "sgpr", "svgp"]
+#: the keys of metrics["gp"] (the learner's schedule and hyperparameters)
+GP_KEYS = {
+    "model",
+    "inputs",
+    "m",
+    "budget",
+    "dropped",
+    "switches",
+    "switch_times",
+    "last_switch_time",
+    "fit_times",
+    "fit_at_m",
+    "lengthscale",
+    "outputscale",
+    "noise",
+    "kernel_normalized",
+}
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -34,12 +51,17 @@ def test_kernel_gp_option_runs(kernel, model, tmp_path):
         ]
     )
     metrics = run_config(cfg, tmp_path)
-    assert not metrics["diverged"]
-    assert metrics["gp"]["switches"] >= 2
-    assert all(math.isfinite(x) for x in metrics["gp"]["fit_times"])
+    assert metrics["status"] == "ok" and not metrics["diverged"]
+    gp = metrics["gp"]
+    assert set(gp) == GP_KEYS
+    assert gp["model"] == model and gp["m"] == 12 and gp["budget"] == 12
+    assert gp["switches"] >= 2
+    assert all(math.isfinite(x) for x in gp["fit_times"])
     saved = json.loads((tmp_path / "metrics.json").read_text())
     assert saved["controller"] == "learning"
+    assert saved["gp"]["switches"] == gp["switches"]
     with np.load(tmp_path / "gp.npz") as z:
         assert z["X"].shape[:3] == (1, 3, 12)  # (B, n, m, p): budget reached
+        assert z["t"].shape == (12,)
     with np.load(tmp_path / "trajectory.npz") as z:
         assert np.all(np.isfinite(z["f_pred"])) and np.any(z["f_std"] > 0)

@@ -1,0 +1,176 @@
+"""The controller owns u; prior models; the config schema; run-time failures keep artifacts.
+
+u is computed by FlockingController.act alone: the vector field, the recorder and __call__ must
+agree on it for every preset of conf/controller/.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from importlib.resources import files
+
+import numpy as np
+import pytest
+import torch
+
+from flockgp.control import FlockingController, closed_loop
+from flockgp.layout import agent_major, from_agent_major, to_agent_major
+from flockgp.run import ConfigError, compose, run_variants
+from flockgp.simulate import SimConfig, simulate
+
+PRESETS = sorted(p.name[:-5] for p in (files("flockgp.conf") / "controller").iterdir()
+                 if p.name.endswith(".yaml"))  # fmt: skip
+SHORT = ["sim.T=0.4", "sim.record_every=20", "gp.budget=12", "gp.iters=5", "gp.warm_iters=2"]
+
+
+@pytest.fixture(scope="module")
+def preset_runs():
+    """Every preset, run on the triangle under the alignment force (batch of 2)."""
+    cfg = compose(
+        ["graph=triangle", "disturbance=alignment", "sim.batch=2", *SHORT, "controller=nominal"]
+        + [f"compare=[{','.join(p for p in PRESETS if p != 'nominal')}]"]
+    )
+    return run_variants(cfg)
+
+
+def test_every_preset_ran(preset_runs):
+    assert set(preset_runs) == set(PRESETS)
+    for name, run in preset_runs.items():
+        assert run.controller.name == name and run.result.status == "ok"
+    assert preset_runs["learning"].controller.learner is not None
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_u_agrees_across_field_call_and_recorder(preset_runs, name):
+    """At the final record (after the last data switch, so the posterior is the final one)."""
+    run = preset_runs[name]
+    res, ctrl = run.result, run.controller
+    q, v = res.q[-1], res.v[-1]  # (B, n, d)
+    x = to_agent_major(q, v)
+    dist = run.controller.prior.disturbance if ctrl.prior is not None else None
+    plant = dist if dist is not None else _plant(preset_runs)
+    f = plant(q, v)
+    with torch.no_grad():
+        from_call = ctrl(q, v)
+        _, dv = from_agent_major(closed_loop(ctrl, plant)(0.0, x))
+    scale = float(res.u[-1].abs().max())
+    tol = dict(rtol=1e-12, atol=1e-12 * scale)
+    torch.testing.assert_close(from_call, res.u[-1], **tol)
+    torch.testing.assert_close(dv - f, res.u[-1], rtol=1e-12, atol=1e-12 * (scale + f.abs().max()))
+    comp, _ = ctrl.compensation(x, agent_major(f).contiguous())
+    want = torch.zeros_like(res.f_pred[-1]) if comp is None else comp.transpose(0, 1)
+    torch.testing.assert_close(res.f_pred[-1], want, **tol)
+    if ctrl.prior is None and ctrl.learner is None:  # the nominal law: feedback only
+        assert float(res.f_pred.abs().max()) == 0.0
+
+
+def _plant(runs):
+    oracle = runs["oracle"].controller.prior
+    return oracle.disturbance
+
+
+def test_oracle_is_bound_to_the_plant(preset_runs):
+    oracle = preset_runs["oracle"].controller
+    other = type(oracle.prior.disturbance)(oracle.prior.disturbance.spec, name="copy")
+    with pytest.raises(ValueError, match="not the plant's"):
+        closed_loop(oracle, other)
+
+
+def _tetra():
+    cfg = compose(["graph=tetra"])
+    from flockgp.run import build
+
+    return build(cfg)
+
+
+def test_callable_prior_equal_to_the_force_is_the_oracle():
+    """A user's f_hat(q, v) that happens to be f gives the oracle's trajectory."""
+    _, graph, dist = _tetra()
+    sim = SimConfig(T=0.5, record_every=50, batch=3)
+    oracle = FlockingController(prior="oracle", graph=graph, disturbance=dist, batch=3)
+    user = FlockingController(prior=lambda q, v: dist(q, v), graph=graph, batch=3)
+    a, b = simulate(graph, oracle, dist, sim), simulate(graph, user, dist, sim)
+    torch.testing.assert_close(b.q, a.q, rtol=1e-12, atol=1e-9)
+    torch.testing.assert_close(b.f_pred, a.f_true, rtol=1e-12, atol=1e-9)
+    assert user.name == "prior" and oracle.name == "oracle"
+
+
+@pytest.mark.parametrize("share", [0.0, 0.5, 1.0])
+def test_callable_prior_leaves_the_residual_to_the_gps(share):
+    """With f_hat = share * f, the GPs' data are rho = f - f_hat, eq. (8) (noise 1e-6)."""
+    from flockgp.gp import GPLearner
+
+    _, graph, dist = _tetra()
+    learner = GPLearner(budget=20, iters=3, noise_std=1e-6, n=graph.n, batch=1, dim=3)
+    ctrl = FlockingController(prior=lambda q, v: share * dist(q, v), learner=learner, graph=graph)
+    simulate(graph, ctrl, dist, SimConfig(T=0.3, record_every=100))
+    X, Y = learner.data.X, learner.data.Y  # (n, 1, m, d): velocity inputs
+    q = torch.zeros_like(X)
+    f = (
+        dist(
+            q[:, 0].transpose(0, 1).transpose(0, 1).permute(1, 0, 2, 3).flatten(0, 1),
+            X[:, 0].permute(1, 0, 2),
+        )
+        if False
+        else None
+    )  # noqa: E501
+    v = X[:, 0].transpose(0, 1)  # (m, n, d): the paper's forces depend on v alone
+    f = dist(torch.zeros_like(v), v).transpose(0, 1)  # (n, m, d)
+    np.testing.assert_allclose(Y[:, 0].numpy(), (1 - share) * f.numpy(), atol=1e-4)
+
+
+@pytest.mark.parametrize(
+    "overrides,key",
+    [
+        (["gp.model=vfe"], "gp.model"),
+        (["gp.inputs=acceleration"], "gp.inputs"),
+        (["gp.optimizer=sgd"], "gp.optimizer"),
+        (["gp.budget=many"], "gp.budget"),
+        (["sim.dtype=float16"], "sim.dtype"),
+        (["sim.batch=abc"], "sim.batch"),
+        (["sim.dt=soon"], "sim.dt"),
+        (["controller.k_v=0"], "controller.k_v"),
+        (["controller.prior=psychic"], "controller.prior"),
+        (["seed=abc"], "seed"),
+        (["objective=speed"], "objective"),
+        (["compare=[bogus]"], "compare"),
+        (["compare=nominal"], "compare"),
+        (["graph=henneberg", "graph.n=abc"], "graph.n"),
+        (["+gp.budgte=10"], "gp.budgte"),
+    ],
+)
+def test_bad_values_name_their_config_key(overrides, key):
+    with pytest.raises(ConfigError) as info:
+        run_variants(compose(["sim.T=0.1", "figures=false", *overrides]))
+    assert info.value.key == key, str(info.value)
+    assert str(info.value).startswith(f"{key}=")
+
+
+def test_forced_cholesky_failure_exits_3_and_keeps_artifacts(tmp_path):
+    """A numerical failure is not bad input: exit 3, artifacts, config and the error kept."""
+    out = tmp_path / "run"
+    script = textwrap.dedent(
+        f"""
+        import sys, torch
+        real = torch.linalg.cholesky_ex
+        def failing(a, *args, **kw):
+            factor, info = real(a, *args, **kw)
+            return factor, torch.ones_like(info)
+        torch.linalg.cholesky_ex = failing
+        from flockgp.run import main
+        sys.argv = ["flockgp", "graph=triangle", "sim.T=0.5", "figures=false",
+                    "hydra.run.dir={out}"]
+        main()
+        """
+    )
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert proc.returncode == 3, proc.stderr
+    assert "Cholesky" in proc.stderr and "Traceback" not in proc.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"] == "failed" and "Cholesky" in metrics["error"]
+    assert metrics["stopped_at"] == pytest.approx(0.05)  # the first data switch
+    assert (out / "trajectory.npz").exists() and (out / ".hydra" / "config.yaml").exists()
+    assert "Cholesky" in (out / "run.log").read_text()

@@ -1,4 +1,4 @@
-"""Core speed benchmark: RK4 steps/s of the flocking closed loop (issue: core).
+"""Core speed benchmark: RK4 steps/s of the flocking closed loop.
 
 Prints, as medians over repeats:
   - RK4 steps/s for the tetrahedron under its disturbance at B = 1,
@@ -80,15 +80,13 @@ def main():
     torch.set_num_threads(torch.get_num_threads())
     reps = 3 if args.quick else 7
     fw = framework(**load("graph", "tetra"))
-    dist = Disturbance(**load("disturbance", "tetra")).bind(fw.n, fw.dim)
+    dist = Disturbance(**load("disturbance", "tetra"))
     rows = []
 
     def bench(label, fw, dist, B, steps, per_agent):
         sim = SimConfig(batch=B, T=1.0, dt=1e-3)
         x0 = initial_state(fw, sim)
-        ctrl = FlockingController(1.0, 2e-5, graph=fw, disturbance=dist)
-        if dist is not None:
-            dist.bind(fw.n, fw.dim)
+        ctrl = FlockingController(1.0, 2e-5, graph=fw, batch=B)
         ours = time_steps(closed_loop(ctrl, dist), x0, 1e-3, steps, reps)
         ref_dist = dist if dist is not None else (lambda q, v: torch.zeros_like(q))
         x0_ref = x0.permute(1, 2, 0, 3).contiguous()  # the reference's (B, 2, n, d) layout

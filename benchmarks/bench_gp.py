@@ -28,8 +28,9 @@ def force(v: torch.Tensor) -> torch.Tensor:
 
 
 def make_data(gen, B, n, d, m, noise=1.0):
-    v = 30.0 * torch.rand(B, n, m, d, generator=gen, dtype=DT) - 15.0
-    return v, force(v) + noise * torch.randn(B, n, m, d, generator=gen, dtype=DT)
+    """Velocity inputs and noisy forces, agent-major: (n, B, m, d)."""
+    v = 30.0 * torch.rand(n, B, m, d, generator=gen, dtype=DT) - 15.0
+    return v, force(v) + noise * torch.randn(n, B, m, d, generator=gen, dtype=DT)
 
 
 def median_per_call(fn, calls: int, repeats: int) -> float:
@@ -45,13 +46,14 @@ def median_per_call(fn, calls: int, repeats: int) -> float:
 
 def gpytorch_mean(learner: GPLearner, x: torch.Tensor, variance: bool = False):
     """gpytorch's own eval-mode prediction, with the same input/target normalization."""
-    xn = learner.x_norm(x).unsqueeze(-2).unsqueeze(-2)
-    xn = xn.expand(*learner.gp_shape, 1, x.shape[-1])
+    model = learner.model
+    xn = model.x_norm(x).unsqueeze(-2).unsqueeze(-2)
+    xn = xn.expand(*model.gp_shape, 1, x.shape[-1])
     with torch.no_grad(), gpytorch.settings.skip_posterior_variances(not variance):
-        out = learner.gp(xn)
-        mean = out.mean.squeeze(-1) * learner.y_norm.scale + learner.y_norm.loc
+        out = model.module(xn)
+        mean = out.mean.squeeze(-1) * model.y_norm.scale + model.y_norm.loc
         if variance:
-            return mean, out.variance.squeeze(-1).sqrt() * learner.y_norm.scale
+            return mean, out.variance.squeeze(-1).sqrt() * model.y_norm.scale
     return mean
 
 
@@ -59,21 +61,29 @@ def loop_case(kind, factory, gen, calls, repeats, B=1, n=4, d=3, m=200):
     """Median seconds per call: (cached mean, gpytorch mean, cached mean+std, gpytorch
     mean+var)."""
     learner = GPLearner(
-        model=kind, kernel=factory, budget=m, inducing=50, iters=5, batch_shape=(B, n), dim=d
+        model=kind, kernel=factory, budget=m, inducing=50, iters=5, n=n, batch=B, dim=d
     )
     X, Y = make_data(gen, B, n, d, m)
     learner.fit_offline(X, Y)
-    q = torch.zeros(B, n, d, dtype=DT)
-    v = 10.0 * torch.randn(B, n, d, generator=gen, dtype=DT)
-    x = learner.features(q, v)
-    err = float((learner.mean(q, v) - gpytorch_mean(learner, x)).abs().max())
+    # gpytorch's eval-mode prediction breaks on a batch shape with a singleton inside it
+    # ((n, 1, d) gives a view error), so the reference runs on the same 12 GPs, same data,
+    # batched as (1, n, d)
+    twin = GPLearner(
+        model=kind, kernel=factory, budget=m, inducing=50, iters=5, n=B, batch=n, dim=d
+    )
+    twin.fit_offline(X.transpose(0, 1), Y.transpose(0, 1))
+    v = 10.0 * torch.randn(n, B, d, generator=gen, dtype=DT)
+    state = torch.stack((torch.zeros_like(v), v), -2)  # the loop's (n, B, 2, d)
+    x = twin.features(state.transpose(0, 1))
+    ref = gpytorch_mean(twin, x).transpose(0, 1)
+    err = float((learner.mean(state) - ref).abs().max())
     assert err < 1e-6 * float(force(v).abs().max()), err
     few = max(calls // 10, 20)
     return (
-        median_per_call(lambda: learner.mean(q, v), calls, repeats),
-        median_per_call(lambda: gpytorch_mean(learner, x), few, repeats),
-        median_per_call(lambda: learner.mean_std(q, v), calls, repeats),
-        median_per_call(lambda: gpytorch_mean(learner, x, True), few, repeats),
+        median_per_call(lambda: learner.mean(state), calls, repeats),
+        median_per_call(lambda: gpytorch_mean(twin, x), few, repeats),
+        median_per_call(lambda: learner.mean_std(state), calls, repeats),
+        median_per_call(lambda: gpytorch_mean(twin, x, True), few, repeats),
     )
 
 
@@ -120,8 +130,8 @@ def bench_scaling(args, gen) -> None:
     )
     for m in sizes:
         X, Y = make_data(gen, B, n, d, m)
-        vt = 24.0 * torch.rand(n_test, B, n, d, generator=gen, dtype=DT) - 12.0
-        q = torch.zeros(B, n, d, dtype=DT)
+        vt = 24.0 * torch.rand(n_test, n, B, d, generator=gen, dtype=DT) - 12.0
+        states = torch.stack((torch.zeros_like(vt), vt), -2)
         rows = {}
         for kind in ("exact", "sgpr", "svgp"):
             learner = GPLearner(
@@ -130,7 +140,8 @@ def bench_scaling(args, gen) -> None:
                 inducing=inducing,
                 iters=iters,
                 lr=0.05,
-                batch_shape=(B, n),
+                n=n,
+                batch=B,
                 dim=d,
             )
             t0 = time.perf_counter()
@@ -138,7 +149,7 @@ def bench_scaling(args, gen) -> None:
             total = time.perf_counter() - t0
             cache_s = total - fit_s
             t0 = time.perf_counter()
-            pred = torch.stack([learner.mean(q, vt[k]) for k in range(n_test)])
+            pred = torch.stack([learner.mean(states[k]) for k in range(n_test)])
             mean_us = (time.perf_counter() - t0) / n_test * 1e6
             rmse = float((pred - force(vt)).square().mean().sqrt())
             rows[kind] = (fit_s, rmse)

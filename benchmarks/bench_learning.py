@@ -8,12 +8,10 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 
 import torch
 
-from flockgp.run import build, compose, make_controller
-from flockgp.simulate import simulate
+from flockgp.run import compose, run_variants
 
 
 def main():
@@ -22,22 +20,26 @@ def main():
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    cfg = compose(["graph=tetra", "gp=exact", "gp.budget=200", "sim.T=20", "sim.dt=1e-3"])
-    sim, graph, dist = build(cfg)
-    rows = {}
-    for variant in ("learning", "nominal"):
-        walls, fits = [], []
-        for _ in range(args.repeats):
-            ctrl, learner = make_controller(cfg, variant, graph, dist, sim)
-            t0 = time.perf_counter()
-            simulate(graph, ctrl, dist, sim, learner=learner, progress=False)
-            walls.append(time.perf_counter() - t0)
-            fits.append(sum(learner.fit_times) if learner is not None else 0.0)
-        rows[variant] = (statistics.median(walls), statistics.median(fits))
-    print(f"torch {torch.__version__}, threads {args.threads}, float64, CPU, {sim.steps} steps")
-    for variant, (wall, fit) in rows.items():
-        print(f"{variant:9s} wall {wall:6.2f} s   of which hyperparameter fits {fit:5.2f} s")
-    print(f"learning / nominal: {rows['learning'][0] / rows['nominal'][0]:.2f}x")
+    cfg = compose(
+        ["graph=tetra", "gp=exact", "gp.budget=200", "sim.T=20", "sim.dt=1e-3"]
+        + ["compare=[nominal]", "figures=false"]
+    )
+    walls: dict[str, list[float]] = {"learning": [], "nominal": []}
+    fits: list[float] = []
+    for _ in range(args.repeats):
+        runs = run_variants(cfg)
+        for name, run in runs.items():
+            walls[name].append(run.metrics["wall_time_s"])
+        fits.append(sum(runs["learning"].metrics["gp"]["fit_times"]))
+    steps = runs["learning"].metrics["steps"]
+    print(f"torch {torch.__version__}, threads {args.threads}, float64, CPU, {steps} steps")
+    wall = {name: statistics.median(w) for name, w in walls.items()}
+    print(
+        f"learning  wall {wall['learning']:6.2f} s   of which hyperparameter fits "
+        f"{statistics.median(fits):5.2f} s"
+    )
+    print(f"nominal   wall {wall['nominal']:6.2f} s")
+    print(f"learning / nominal: {wall['learning'] / wall['nominal']:.2f}x")
 
 
 if __name__ == "__main__":

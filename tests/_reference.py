@@ -70,13 +70,13 @@ def nominal_accel_np(q, v, edges, distances, k_v, k_e) -> np.ndarray:
     return u
 
 
-# ------------------------------------------------------------------ paper section 5
+# ------------------------------------------------------------------ paper Section 5
 def _zeros(v):
     return np.zeros_like(v)
 
 
 def f_cohesion(v):
-    """Sec. 5.1, losses in cohesion: agents 1 and 3."""
+    """Section 5, 3 agents in 2D, losses in cohesion: agents 1 and 3."""
     f = _zeros(v)
     f[..., 0, 0] = -300 * np.sin(0.01 * v[..., 0, 1]) - 50
     f[..., 0, 1] = -300
@@ -86,7 +86,7 @@ def f_cohesion(v):
 
 
 def f_alignment(v):
-    """Sec. 5.1, losses in alignment: agent 1."""
+    """Section 5, 3 agents in 2D, losses in alignment: agent 1."""
     f = _zeros(v)
     f[..., 0, 0] = -300 * np.sin(0.01 * v[..., 0, 1]) - 100
     f[..., 0, 1] = -300 * np.sin(0.01 * v[..., 0, 0]) - 100
@@ -94,7 +94,7 @@ def f_alignment(v):
 
 
 def f_alignment200(v):
-    """Sec. 5.1, the variant of Fig. 2b: agent 1 ("v_{1,X}" read as v_{1,x})."""
+    """Section 5, 3 agents in 2D, the variant of Fig. 2b: agent 1 ("v_{1,X}" read as v_{1,x})."""
     f = _zeros(v)
     f[..., 0, 0] = -200 * np.sin(0.01 * v[..., 0, 1])
     f[..., 0, 1] = -200 * np.sin(0.01 * v[..., 0, 0])
@@ -102,7 +102,8 @@ def f_alignment200(v):
 
 
 def f_separation(v):
-    """Sec. 5.1, separation: agents 2 and 3 (f_2 reads agent 2's own velocity, see DESIGN)."""
+    """Section 5, 3 agents in 2D, separation: agents 2 and 3 (f_2 reads agent 2's own velocity:
+    the agents' model is f_i(q_i, v_i))."""
     f = _zeros(v)
     f[..., 1, 0] = -30 * np.sin(0.01 * v[..., 1, 1])
     f[..., 1, 1] = 100 * np.sin(0.01 * v[..., 1, 0]) + 50
@@ -112,7 +113,7 @@ def f_separation(v):
 
 
 def f_six(v):
-    """Sec. 5.2: agents 1, 3 and 4."""
+    """Section 5, 6 agents in 2D: agents 1, 3 and 4."""
     f = _zeros(v)
     f[..., 0, 0] = 300 * np.sin(0.2 * v[..., 0, 1])
     f[..., 0, 1] = -200
@@ -124,7 +125,7 @@ def f_six(v):
 
 
 def f_tetra(v):
-    """Sec. 5.3: agents 1 and 3, in 3D."""
+    """Section 5, 4 agents in 3D: agents 1 and 3."""
     f = _zeros(v)
     f[..., 0, 0] = 300 * np.sin(0.2 * v[..., 0, 1])
     f[..., 0, 1] = 300 * np.cos(0.2 * v[..., 0, 0])

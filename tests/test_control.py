@@ -1,4 +1,4 @@
-"""The flocking law, eq. (control-law), against the dense formula of section 2.
+"""The flocking law, control law of Theorem 1, eq. (17), against the dense formula of Section 2.
 
 u = -k_v (L (x) I_d) v - k_e R(z)^T e(z) - f_hat, with L and R(z) built densely in numpy, for
 the priors f_hat = 0, the oracle (f_hat = f) and a user's callable.

@@ -1,4 +1,4 @@
-"""Disturbances f_i(q_i, v_i): the yaml sets against the paper's closed forms (section 5)."""
+"""Disturbances f_i(q_i, v_i): the yaml sets against the paper's closed forms (Section 5)."""
 
 from __future__ import annotations
 

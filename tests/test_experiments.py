@@ -1,6 +1,6 @@
-"""The paper's claims on each of its scenarios (section 5), through the experiment presets.
+"""The paper's claims on each of its scenarios (Section 5), through the experiment presets.
 
-Learning (eq. control-law) against the nominal law with unknown model, same horizon, same
+Learning (the control law (17)) against the nominal law with unknown model, same horizon, same
 initial state: the velocity disagreement and the mean-velocity drift fall by 10x or more, the
 learned force is within 5% (RMS, second half of the run) of the disturbance, and in the
 separation scenario the agents keep more than half the smallest desired distance apart.

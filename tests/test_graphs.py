@@ -1,4 +1,4 @@
-"""Frameworks and rigidity (paper, section 2) against autograd, dense numpy and PyRigi."""
+"""Frameworks and rigidity (paper, Section 2) against autograd, dense numpy and PyRigi."""
 
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ def graph(request):
     return make_graph(request.param)
 
 
-# ------------------------------------------------------------------ algebra of section 2
+# ------------------------------------------------------------------ algebra of Section 2
 def test_rigidity_matrix_is_half_jacobian_of_distance_map(graph, rng):
     """R(z) = 1/2 d ell_G / d q at random configurations (autograd Jacobian)."""
     n, d = graph.n, graph.dim
@@ -196,7 +196,7 @@ def test_builtin_graphs_rigid_by_pyrigi(label):
 
 
 def test_builtin_initial_positions_are_the_papers():
-    """Sec. 5.2 and 5.3 give the 6-agent and tetrahedron initial positions."""
+    """Section 5 gives the 6-agent and tetrahedron initial positions."""
     six = builtin_graph("six").q0.numpy()
     np.testing.assert_array_equal(
         six, [[450, 200], [510, 100], [590, 300], [450, 0], [250, 650], [265, 400]]

@@ -35,7 +35,7 @@ def test_shape_error_and_disagreement(traj):
 
 
 def test_lyapunov_by_hand(traj):
-    """V = 1/2 |e|^2 + |delta|^2, eq. (V), written out per record and member."""
+    """V = 1/2 |e|^2 + |delta|^2, eq. (23), written out per record and member."""
     fw, q, v = traj
     V = metrics.lyapunov(torch.from_numpy(q), torch.from_numpy(v), fw.edges, fw.distances)
     R, B = q.shape[:2]

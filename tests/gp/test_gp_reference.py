@@ -67,7 +67,7 @@ def test_cached_posterior_equals_closed_form_and_sklearn(name, data, gen):
             for j in range(d):
                 ls, s, noise, loc = _raw_hypers(gpm, b, i, j)
                 y = data["Y"][b, i, :, j].numpy() - loc
-                # closed form, section sec3: mu = k^T (K + s^2 I)^-1 y, var = k** - k^T (.)^-1 k
+                # closed form, eq. (9): mu = k^T (K + s^2 I)^-1 y, var = k** - k^T (.)^-1 k
                 kxx = _np_kernel(X, X, ls, s, NU[name]) + noise * np.eye(len(X))
                 ks = _np_kernel(xt, X, ls, s, NU[name])[0]
                 mu_ref = loc + ks @ np.linalg.solve(kxx, y)

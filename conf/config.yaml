@@ -11,20 +11,32 @@ defaults:
   - experiment: null   # after _self_, so that a preset's top-level keys (compare) win
 
 seed: 0            # seeds the batch perturbations, measurement noise and GP initialisation
-progress: true     # tqdm bar on long runs; off when stderr is not a terminal
+progress: true     # a bar on a terminal; elsewhere (a log, a notebook, a cluster job) a line every 10%
 compare: []        # presets of conf/controller/ run beside `controller`, e.g. [known, nominal]
 objective: lyapunov_normalized_final   # the metrics.json key that main() returns to sweepers
 settle_tol: 1.0e-3 # settling time: first time after which V/V(0) stays below this
 figures: true      # write figures/ (set false in large sweeps)
+figure_format: png # png | pdf | svg (vector, for papers)
+threads: auto      # torch intra-op threads: auto (1 below 65536 agent states n*B, else all cores) | N
 
 hydra:
   job:
     chdir: false
   run:
-    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${hydra.job.override_dirname}
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}-${hydra:runtime.choices.graph}-${hydra:runtime.choices.controller}
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
-    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
-  job_logging:
+    subdir: ${hydra.job.num}   # each job's overrides are in <subdir>/.hydra/overrides.yaml
+  job_logging:                 # flockgp's start, progress and end lines: stderr and run.log
+    formatters:
+      console:
+        format: "flockgp: %(message)s"
+    handlers:
+      console:
+        formatter: console
+        stream: ext://sys.stderr
     root:
       level: WARNING
+    loggers:
+      flockgp:
+        level: INFO

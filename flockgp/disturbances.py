@@ -69,8 +69,8 @@ class Disturbance:
     agent-major state x (n, B, 2, d) through :meth:`from_state` -> (n, B, d).
     """
 
-    def __init__(self, agents: Mapping | None = None, name: str = "custom"):
-        self.name = name
+    def __init__(self, agents: Mapping | None = None, name: str | None = None):
+        self.name = name or ("custom" if agents else "none")
         self.spec: dict[int, Mapping] = {}
         if agents is not None and not isinstance(agents, Mapping):
             raise ParameterError("agents", agents, "must map agent numbers to axes and terms")

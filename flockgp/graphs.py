@@ -180,7 +180,9 @@ def framework(
         shape_t = _as_matrix("shape", shape, n, d)
         dist_t = torch.linalg.vector_norm(relative_positions(shape_t, edges_t), dim=-1)
         if distances is not None:
-            raise ParameterError("distances", distances, "give distances or shape, not both")
+            raise ParameterError(
+                "distances", distances, "give distances or shape, not both (set the other to null)"
+            )
     elif distances is not None:
         try:
             dist_t = torch.as_tensor(np.asarray(distances, dtype=np.float64))

@@ -12,6 +12,7 @@ import math
 import os
 import tempfile
 from dataclasses import dataclass
+from enum import Enum
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,7 @@ from torch import Tensor
 from flockgp.layout import batch_major
 
 __all__ = [
+    "FigureFormat",
     "VariantRun",
     "atomic_write",
     "combined_metrics",
@@ -107,12 +109,16 @@ def load_trajectory(path) -> dict[str, np.ndarray]:
         return {k: z[k] for k in z.files}
 
 
-def gp_report(learner) -> tuple[dict, dict[str, np.ndarray]]:
-    """A learner's summary for metrics.json and its arrays for gp.npz, both batch-major.
+def _spread(a: np.ndarray) -> dict:
+    return {"min": float(a.min()), "median": float(np.median(a)), "max": float(a.max())}
 
-    The summary adds the hyperparameters as nested lists: lengthscale (B, n, d, p) in input
-    units, outputscale and noise (B, n, d) in target units squared, and every kernel parameter
-    in normalized units under ``kernel_normalized``.
+
+def gp_report(learner) -> tuple[dict, dict[str, np.ndarray]]:
+    """A learner's summary for metrics.json and its arrays for gp.npz (batch-major).
+
+    The summary holds the schedule's facts and, for the hyperparameters (lengthscale in input
+    units, outputscale and noise in target units squared), their min, median and max over the
+    GPs; every value per GP, the switch and fit times are in the arrays (gp.npz).
     """
     lead = (learner.n, learner.batch)
 
@@ -125,24 +131,28 @@ def gp_report(learner) -> tuple[dict, dict[str, np.ndarray]]:
     arrays = {k: np_(v) for k, v in learner.tensors().items()}
     summary = learner.summary()
     for key in ("lengthscale", "outputscale", "noise"):
-        summary[key] = arrays[key].tolist() if key in arrays else None
-    summary["kernel_normalized"] = {
-        k.removeprefix("kernel."): v.tolist() for k, v in arrays.items() if k.startswith("kernel.")
-    }
+        summary[key] = _spread(arrays[key]) if key in arrays else None
     return summary, arrays
 
 
-def save_figures(folder: str | os.PathLike, figures: dict, dpi: int = 110) -> list[Path]:
-    """Save Figures as ``folder/<name>.png``, each atomically."""
+class FigureFormat(str, Enum):
+    png = "png"
+    pdf = "pdf"
+    svg = "svg"
+
+
+def save_figures(folder, figures: dict, fmt: FigureFormat = FigureFormat.png, dpi: int = 110):
+    """Save Figures as ``folder/<name>.<fmt>`` (png, or vector pdf / svg), each atomically."""
+    ext = FigureFormat(fmt).value
     return [
         atomic_write(
-            Path(folder) / f"{name}.png", lambda tmp, f=fig: f.savefig(tmp, format="png", dpi=dpi)
+            Path(folder) / f"{name}.{ext}", lambda tmp, f=fig: f.savefig(tmp, format=ext, dpi=dpi)
         )
         for name, fig in figures.items()
     ]
 
 
-def _write_variant(out: Path, run: VariantRun, figures, title: str) -> None:
+def _write_variant(out: Path, run: VariantRun, figures, title: str, fmt) -> None:
     write_npz(out / "trajectory.npz", trajectory_arrays(run.result))
     learner = getattr(run.controller, "learner", None)
     if learner is not None:
@@ -150,26 +160,32 @@ def _write_variant(out: Path, run: VariantRun, figures, title: str) -> None:
     if figures:
         from flockgp import plots
 
-        save_figures(out / "figures", plots.run_figures(run.result, title))
+        save_figures(out / "figures", plots.run_figures(run.result, title), fmt)
 
 
 def write_artifacts(
-    out: str | os.PathLike, runs: dict[str, VariantRun], *, figures: bool = True, title: str = ""
+    out: str | os.PathLike,
+    runs: dict[str, VariantRun],
+    *,
+    figures: bool = True,
+    title: str = "",
+    figure_format: FigureFormat = FigureFormat.png,
 ) -> Path:
     """Write a run: the first of ``runs`` (the main controller) to ``out``, the others to
-    ``out/compare/<name>/``, then ``out/metrics.json`` (the main metrics, with each variant's
-    under ``compare``) and, with more than one variant, the comparison figures."""
+    ``out/compare/<name>/``, the comparison figures (with more than one variant), and last
+    ``out/metrics.json`` (the main metrics, with each variant's under ``compare``), so that a
+    run killed on the way leaves no metrics.json or a complete one."""
     out = Path(out)
     names = list(runs)
-    _write_variant(out, runs[names[0]], figures, title)
+    _write_variant(out, runs[names[0]], figures, title, figure_format)
     for name in names[1:]:
-        _write_variant(out / "compare" / name, runs[name], figures, title)
+        _write_variant(out / "compare" / name, runs[name], figures, title, figure_format)
         write_json(out / "compare" / name / "metrics.json", runs[name].metrics)
     if figures and len(names) > 1:
         from flockgp import plots
 
         results = {name: r.result for name, r in runs.items()}
-        save_figures(out / "figures", plots.compare_figures(results, title))
+        save_figures(out / "figures", plots.compare_figures(results, title), figure_format)
     return write_json(out / "metrics.json", combined_metrics(runs))
 
 

@@ -112,7 +112,8 @@ def settling_time(t: torch.Tensor, V_norm: torch.Tensor, tol: float) -> torch.Te
 def force_rmse(f_true: torch.Tensor, f_pred: torch.Tensor, t: torch.Tensor) -> dict:
     """RMS of f_true - f_pred and of f_true over the second half of the run, all agents/axes.
 
-    Also the same over the disturbed agents only (those whose force is not identically 0).
+    Also the same over the disturbed agents only (those whose force is not identically 0), and
+    their ratio ``force_error_relative`` (None without a disturbance).
     """
     half = t >= 0.5 * float(t[-1]) if len(t) else t.bool()
     ft, fp = f_true[half], f_pred[half]
@@ -125,6 +126,9 @@ def force_rmse(f_true: torch.Tensor, f_pred: torch.Tensor, t: torch.Tensor) -> d
     if disturbed is not None and bool(disturbed.any()):
         out["force_rmse_disturbed"] = float(err[:, :, disturbed].pow(2).mean().sqrt())
         out["force_rms_disturbed"] = float(ft[:, :, disturbed].pow(2).mean().sqrt())
+        out["force_error_relative"] = out["force_rmse_disturbed"] / out["force_rms_disturbed"]
+    else:
+        out["force_error_relative"] = None
     return out
 
 
@@ -167,7 +171,7 @@ def summary(res, settle_tol: float = 1e-3) -> dict:
         "min_desired_distance": float(res.framework.distances.min()),
         "settling_time": m(settle) if bool(torch.isfinite(settle).all()) else None,
         "settle_tol": settle_tol,
-        "t_final": float(res.t[-1]),
+        "t_final": round(float(res.t[-1]), 9),
         "steps": res.steps,
         "wall_time_s": res.wall_time_s,
         "steps_per_s": res.steps_per_s,

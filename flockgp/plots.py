@@ -1,11 +1,14 @@
-"""The paper's figures from recorded runs, as matplotlib Figures (batch member 0).
+"""The paper's figures from recorded runs, as matplotlib Figures.
 
 Figures: trajectories with the desired shape; |e|, |delta|, V/V(0), the mean velocity, the mean
 neighbour distance and |u_i|; real against predicted force per disturbed agent with a +-2 sigma
 band; and, across controller variants, the paper's comparisons (V/V(0): nominal dashed,
-learning solid). Every function returns Figures and saves nothing: the figures are made with
-the object-oriented API (:class:`matplotlib.figure.Figure`), so importing or using this module
-neither selects nor changes the matplotlib backend. ``fig.savefig(path)`` writes one.
+learning solid). Paths and per-agent series show one batch member (``member``, named in the
+titles); the scalar series show a band over the whole batch where B > 1. Each variant keeps one
+colour and line style in every figure. Every function returns Figures and saves nothing: they
+are made with the object-oriented API (:class:`matplotlib.figure.Figure`), so importing or using
+this module neither selects nor changes the matplotlib backend. ``fig.savefig(path)`` writes
+one (png, pdf or svg by the suffix).
 """
 
 from __future__ import annotations
@@ -13,10 +16,12 @@ from __future__ import annotations
 import matplotlib
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
 from flockgp.metrics import series
 
 __all__ = [
+    "VARIANT_STYLE",
     "align_shape",
     "compare_figures",
     "forces_figure",
@@ -27,11 +32,27 @@ __all__ = [
 ]
 
 AXES = "xyz"
-STYLE = {"known": ":", "oracle": ":", "nominal": "--", "learning": "-"}
+#: colour and line style of each controller variant, the same in every figure
+VARIANT_STYLE = {
+    "learning": ("tab:blue", "-"),
+    "known": ("tab:green", ":"),
+    "oracle": ("tab:green", ":"),
+    "nominal": ("tab:red", "--"),
+}
+#: above this many agents, paths are thin and agents are not listed in the legend
+MANY_AGENTS = 10
+
+
+def _style(name: str) -> tuple[str, str]:
+    return VARIANT_STYLE.get(name, ("tab:purple", "-."))
 
 
 def _colors(n: int) -> np.ndarray:
     return matplotlib.colormaps["tab10"](np.arange(n) % 10)
+
+
+def _wrap(title: str) -> str:
+    return title.replace("; ", "\n", 1)
 
 
 def align_shape(shape: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -44,101 +65,136 @@ def align_shape(shape: np.ndarray, q: np.ndarray) -> np.ndarray:
     return s @ (Vt.T @ D @ U.T).T + c
 
 
-def trajectory_axes(ax, res, title: str | None = None, member: int = 0) -> None:
-    """Draw agents' paths, the final formation (solid) and the desired shape (dotted)."""
+def trajectory_axes(ax, res, title: str | None = None, member: int = 0, limits=None) -> None:
+    """Draw the agents' paths from their start (o), the final formation (solid black) and the
+    desired shape fitted onto it (dashed grey, on top). ``limits``: shared axis limits."""
     q = res.q[:, member].cpu().numpy()  # (R, n, d)
     edges = res.framework.edges.numpy()
     n, dim = q.shape[1], q.shape[-1]
+    many = n > MANY_AGENTS
     colors = _colors(n)
     for i in range(n):
-        ax.plot(*q[:, i].T, color=colors[i], lw=1.0, label=f"agent {i + 1}" if n <= 10 else None)
-        ax.scatter(*q[0, i][:, None], color=colors[i], marker="o", s=12)
+        label = None if many else f"agent {i + 1}"
+        ax.plot(*q[:, i].T, color=colors[i], lw=0.5 if many else 1.0, alpha=0.6, label=label)
+    ax.scatter(*q[0].T, color=colors, marker="o", s=6 if many else 14, zorder=3)
     fin = q[-1]
     for i, j in edges:
-        ax.plot(*np.stack([fin[i], fin[j]]).T, color="k", lw=1.2)
+        ax.plot(*np.stack([fin[i], fin[j]]).T, color="k", lw=1.6, zorder=4)
+    handles = [
+        Line2D([], [], color="grey", marker="o", ls="", label="start"),
+        Line2D([], [], color="k", lw=1.6, label="final formation"),
+    ]
     if res.framework.shape is not None:
         tgt = align_shape(res.framework.shape.numpy(), fin)
         for i, j in edges:
-            ax.plot(*np.stack([tgt[i], tgt[j]]).T, color="tab:gray", lw=1.0, ls=":")
-    ax.set_xlabel("x")
-    ax.set_ylabel("y")
-    if dim == 3:
-        ax.set_zlabel("z")
-    else:
+            ax.plot(*np.stack([tgt[i], tgt[j]]).T, color="0.55", lw=1.4, ls="--", zorder=5)
+        handles.append(Line2D([], [], color="0.55", lw=1.4, ls="--", label="desired shape"))
+    for axis, name in zip(("x", "y", "z")[:dim], AXES, strict=False):
+        getattr(ax, f"set_{axis}label")(f"{name} (position)")
+    if limits is not None:
+        for axis, lim in zip(("x", "y", "z")[:dim], limits, strict=False):
+            getattr(ax, f"set_{axis}lim")(*lim)
+    elif dim == 2:
         ax.set_aspect("equal", adjustable="datalim")
     if title:
         ax.set_title(title, fontsize=9)
-    if n <= 10:
-        ax.legend(fontsize=6, loc="best")
+    agent_handles = [] if many else ax.get_legend_handles_labels()[0]
+    ax.legend(handles=agent_handles + handles, fontsize=6, loc="upper left", framealpha=0.6)
 
 
 def _traj_ax(fig: Figure, pos, dim: int):
     return fig.add_subplot(*pos, projection="3d") if dim == 3 else fig.add_subplot(*pos)
 
 
-def trajectories_figure(res, title: str = "") -> Figure:
-    """Paths, final formation (solid) and desired shape (dotted) of one run."""
-    fig = Figure(figsize=(6, 5), layout="tight")
+def _member(res, member: int) -> str:
+    B = res.q.shape[1]
+    return f"| batch member {member} of {B} (bands: min-max over the batch)" if B > 1 else ""
+
+
+def trajectories_figure(res, title: str = "", member: int = 0) -> Figure:
+    """Paths, final formation and desired shape of one run (one batch member)."""
+    fig = Figure(figsize=(6.5, 5.5), layout="constrained")
     ax = _traj_ax(fig, (1, 1, 1), res.q.shape[-1])
-    trajectory_axes(ax, res, f"{title} ({res.controller}): final formation solid, desired dotted")
+    trajectory_axes(ax, res, f"{res.controller} {_member(res, member)}".strip(), member)
+    fig.suptitle(_wrap(title), fontsize=9)
     return fig
 
 
-def metrics_figure(res, title: str = "") -> Figure:
+def _no_roundoff(ax, values: np.ndarray) -> None:
+    """A series constant to round-off (the oracle's mean velocity) drawn as constant, not as
+    noise magnified by an offset axis."""
+    lo, hi = float(np.min(values)), float(np.max(values))
+    if hi - lo <= 1e-9 * max(abs(lo), abs(hi), 1.0):
+        mid, span = 0.5 * (lo + hi), max(abs(lo), abs(hi), 1.0)
+        ax.set_ylim(mid - 0.05 * span, mid + 0.05 * span)
+
+
+def _series_plot(ax, t, values: np.ndarray, member: int, **kw) -> None:
+    """values (R, B): member's line, and the batch's min-max band where B > 1."""
+    ax.plot(t, values[:, member], **kw)
+    if values.shape[1] > 1:
+        ax.fill_between(t, values.min(1), values.max(1), color=kw.get("color"), alpha=0.15)
+
+
+def metrics_figure(res, title: str = "", member: int = 0) -> Figure:
     """|e|, |delta|, V/V(0), mean velocity, mean neighbour distance and |u_i|, |f_i|."""
-    s = {k: v[:, 0].cpu().numpy() for k, v in series(res).items()}
+    s = {k: v.cpu().numpy() for k, v in series(res).items()}
     t = res.t.cpu().numpy()
     dim = res.q.shape[-1]
-    fig = Figure(figsize=(12, 6.5), layout="tight")
+    color, _ = _style(res.controller)
+    fig = Figure(figsize=(12.5, 6.8), layout="constrained")
     axs = fig.subplots(2, 3)
     panels = [
-        ("shape_error", "|e|  (squared-distance error)"),
-        ("velocity_disagreement", "|delta|  (velocity disagreement)"),
-        ("lyapunov_normalized", "V / V(0)"),
+        ("shape_error", "|e| (distance^2)", "squared-distance error"),
+        ("velocity_disagreement", "|delta| (velocity)", "velocity disagreement"),
+        ("lyapunov_normalized", "V / V(0)", "normalized Lyapunov function"),
     ]
-    for ax, (k, label) in zip(axs[0], panels, strict=True):
-        ax.plot(t, s[k])
+    for ax, (k, ylabel, head) in zip(axs[0], panels, strict=True):
+        _series_plot(ax, t, s[k], member, color=color)
         ax.set_yscale("log")
-        ax.set_title(label, fontsize=9)
-        ax.set_ylabel(label.split("  ")[0])
+        ax.set(title=head, ylabel=ylabel)
+    mv = s["mean_velocity"][:, member]
     for c in range(dim):
-        axs[1, 0].plot(t, s["mean_velocity"][:, c], label=f"v_bar_{AXES[c]}")
-    axs[1, 0].set_title("average velocity", fontsize=9)
-    axs[1, 0].set_ylabel("v_bar")
-    axs[1, 0].legend(fontsize=7)
-    axs[1, 1].plot(t, s["mean_neighbour_distance"], label="mean |z_k|")
+        axs[1, 0].plot(t, mv[:, c], label=f"v_bar_{AXES[c]}")
+    axs[1, 0].set(title="average velocity", ylabel="v_bar (velocity)")
+    _no_roundoff(axs[1, 0], mv)
+    axs[1, 0].legend(fontsize=7, loc="best", framealpha=0.6)
+    _series_plot(axs[1, 1], t, s["mean_neighbour_distance"], member, color=color)
     axs[1, 1].axhline(float(res.framework.distances.mean()), color="k", ls=":", label="mean d_k")
-    axs[1, 1].set_title("average neighbour distance", fontsize=9)
-    axs[1, 1].set_ylabel("distance")
-    axs[1, 1].legend(fontsize=7)
-    un = np.linalg.norm(res.u[:, 0].cpu().numpy(), axis=-1)
-    fn = np.linalg.norm(res.f_true[:, 0].cpu().numpy(), axis=-1)
-    colors = _colors(un.shape[1])  # one colour per agent, as in the paths
-    for i in range(un.shape[1]):
-        axs[1, 2].plot(t, un[:, i], lw=0.8, color=colors[i])
+    axs[1, 1].set(title="average neighbour distance", ylabel="mean |z_k| (distance)")
+    axs[1, 1].legend(fontsize=7, framealpha=0.6)
+    un = np.linalg.norm(res.u[:, member].cpu().numpy(), axis=-1)
+    fn = np.linalg.norm(res.f_true[:, member].cpu().numpy(), axis=-1)
+    n = un.shape[1]
+    colors = _colors(n)  # one colour per agent, as in the paths
+    for i in range(n):
+        label = None if n > MANY_AGENTS else f"agent {i + 1}"
+        axs[1, 2].plot(t, un[:, i], lw=0.8, color=colors[i], label=label)
         if np.any(fn[:, i]):
             axs[1, 2].plot(t, fn[:, i], lw=0.8, ls="--", color=colors[i])
     axs[1, 2].set_yscale("symlog", linthresh=1.0)
-    axs[1, 2].set_title("|u_i| (solid) and |f_i| (dashed) per agent", fontsize=9)
-    axs[1, 2].set_ylabel("acceleration")
+    axs[1, 2].set(title="|u_i| (solid) and |f_i| (dashed)", ylabel="acceleration")
+    if n <= MANY_AGENTS:
+        axs[1, 2].legend(fontsize=6, ncol=2, framealpha=0.6)
     for ax in axs.flat:
         ax.set_xlabel("t [s]")
+        ax.title.set_fontsize(9)
         ax.grid(alpha=0.3)
-    fig.suptitle(f"{title} ({res.controller})")
+    fig.suptitle(_wrap(f"{title} | {res.controller} {_member(res, member)}".strip()), fontsize=9)
     return fig
 
 
-def forces_figure(res, title: str = "") -> Figure | None:
+def forces_figure(res, title: str = "", member: int = 0) -> Figure | None:
     """Real vs predicted force (f_hat + mu, +-2 sigma) per disturbed agent; None if none is."""
-    f = res.f_true[:, 0].cpu().numpy()
-    mu = res.f_pred[:, 0].cpu().numpy()
-    sd = res.f_std[:, 0].cpu().numpy()
+    f = res.f_true[:, member].cpu().numpy()
+    mu = res.f_pred[:, member].cpu().numpy()
+    sd = res.f_std[:, member].cpu().numpy()
     t = res.t.cpu().numpy()
     agents = [i for i in range(f.shape[1]) if np.any(f[:, i])]
     if not agents:
         return None
     dim = f.shape[-1]
-    fig = Figure(figsize=(3.6 * dim, 2.4 * len(agents)), layout="tight")
+    fig = Figure(figsize=(3.8 * dim, 2.5 * len(agents) + 0.6), layout="constrained")
     axs = fig.subplots(len(agents), dim, squeeze=False)
     for r, i in enumerate(agents):
         for c in range(dim):
@@ -147,55 +203,72 @@ def forces_figure(res, title: str = "") -> Figure | None:
             ax.plot(t, mu[:, i, c], color="tab:red", lw=1.0, ls="--", label="predicted")
             lo, hi = mu[:, i, c] - 2 * sd[:, i, c], mu[:, i, c] + 2 * sd[:, i, c]
             ax.fill_between(t, lo, hi, color="tab:red", alpha=0.2, label="+-2 sigma")
-            ax.set_title(f"agent {i + 1}: f_{AXES[c]}", fontsize=9)
-            ax.set_ylabel(f"f_{AXES[c]}")
+            ax.set(title=f"agent {i + 1}: f_{AXES[c]}", ylabel=f"f_{AXES[c]} (acceleration)")
+            ax.title.set_fontsize(9)
+            ax.set_xlabel("t [s]")
             ax.grid(alpha=0.3)
-            if r == len(agents) - 1:
-                ax.set_xlabel("t [s]")
-    axs[0, 0].legend(fontsize=7)
-    fig.suptitle(f"{title}: real / predicted external force")
+    axs[0, 0].legend(fontsize=7, framealpha=0.6)
+    head = f"{title} | real / predicted force on the disturbed agents {_member(res, member)}"
+    fig.suptitle(_wrap(head.strip()), fontsize=9)
     return fig
 
 
-def run_figures(res, title: str = "") -> dict[str, Figure]:
+def run_figures(res, title: str = "", member: int = 0) -> dict[str, Figure]:
     """The figures of one run, by file stem: trajectories, metrics and (learning) forces."""
-    figs = {"trajectories": trajectories_figure(res, title), "metrics": metrics_figure(res, title)}
-    forces = forces_figure(res, title) if bool(res.f_std.any()) else None
+    figs = {
+        "trajectories": trajectories_figure(res, title, member),
+        "metrics": metrics_figure(res, title, member),
+    }
+    forces = forces_figure(res, title, member) if bool(res.f_std.any()) else None
     if forces is not None:
         figs["forces"] = forces
     return figs
 
 
-def compare_figures(results: dict, title: str = "") -> dict[str, Figure]:
-    """The paper's comparisons across variants: their trajectories side by side, and V/V(0)
-    (nominal dashed, learning solid), the mean velocity and the mean neighbour distance."""
+def _shared_limits(results: dict, member: int) -> list[tuple[float, float]]:
+    q = np.concatenate(
+        [r.q[:, member].cpu().numpy().reshape(-1, r.q.shape[-1]) for r in results.values()]
+    )
+    lo, hi = q.min(0), q.max(0)
+    pad = 0.05 * float((hi - lo).max())
+    return [(float(a) - pad, float(b) + pad) for a, b in zip(lo, hi, strict=True)]
+
+
+def compare_figures(results: dict, title: str = "", member: int = 0) -> dict[str, Figure]:
+    """The paper's comparisons across variants: their trajectories side by side at one scale,
+    and V/V(0) (nominal dashed, learning solid), the mean speed and neighbour distance."""
     names = list(results)
-    dim = next(iter(results.values())).q.shape[-1]
-    traj = Figure(figsize=(5 * len(names), 4.6), layout="tight")
+    first = next(iter(results.values()))
+    dim = first.q.shape[-1]
+    limits = _shared_limits(results, member)
+    traj = Figure(figsize=(5.2 * len(names), 5.0), layout="constrained")
     for k, name in enumerate(names):
-        trajectory_axes(_traj_ax(traj, (1, len(names), k + 1), dim), results[name], name)
-    traj.suptitle(f"{title}: trajectories (final formation solid, desired shape dotted)")
-    fig = Figure(figsize=(14, 4), layout="tight")
+        ax = _traj_ax(traj, (1, len(names), k + 1), dim)
+        trajectory_axes(ax, results[name], name, member, limits=limits)
+    head = f"{title} | trajectories at one scale {_member(first, member)}".strip()
+    traj.suptitle(_wrap(head), fontsize=9)
+    fig = Figure(figsize=(14, 4.4), layout="constrained")
     axs = fig.subplots(1, 3)
     for name, res in results.items():
-        s = {k: v[:, 0].cpu().numpy() for k, v in series(res).items()}
+        s = {k: v.cpu().numpy() for k, v in series(res).items()}
         t = res.t.cpu().numpy()
-        ls = STYLE.get(name, "-")
-        axs[0].plot(t, s["lyapunov_normalized"], ls=ls, label=name)
-        for c in range(dim):
-            axs[1].plot(t, s["mean_velocity"][:, c], ls=ls, label=f"{name} v_bar_{AXES[c]}")
-        axs[2].plot(t, s["mean_neighbour_distance"], ls=ls, label=name)
+        color, ls = _style(name)
+        _series_plot(axs[0], t, s["lyapunov_normalized"], member, color=color, ls=ls, label=name)
+        speed = np.linalg.norm(s["mean_velocity"][:, member], axis=-1)
+        axs[1].plot(t, speed, color=color, ls=ls, label=name)
+        _series_plot(
+            axs[2], t, s["mean_neighbour_distance"], member, color=color, ls=ls, label=name
+        )
     axs[0].set_yscale("log")
     labels = [
-        ("normalized Lyapunov function V/V(0)", "V / V(0)"),
-        ("average velocity", "v_bar"),
-        ("average neighbour distance", "distance"),
+        ("normalized Lyapunov function", "V / V(0)"),
+        ("speed of the flock's average velocity", "|v_bar| (velocity)"),
+        ("average neighbour distance", "mean |z_k| (distance)"),
     ]
     for ax, (head, ylabel) in zip(axs, labels, strict=True):
-        ax.set_title(head, fontsize=9)
-        ax.set_ylabel(ylabel)
-        ax.set_xlabel("t [s]")
+        ax.set(title=head, ylabel=ylabel, xlabel="t [s]")
+        ax.title.set_fontsize(9)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=6)
-    fig.suptitle(title)
+        ax.legend(fontsize=7, framealpha=0.6)
+    fig.suptitle(_wrap(f"{title} {_member(first, member)}".strip()), fontsize=9)
     return {"compare_trajectories": traj, "compare_metrics": fig}

@@ -74,7 +74,12 @@ def _fmt(x) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("sweep_dir")
-    ap.add_argument("--keys", default=",".join(DEFAULT_KEYS))
+    ap.add_argument(
+        "--keys",
+        default=",".join(DEFAULT_KEYS),
+        help="comma-separated metrics.json keys to tabulate (default: %(default)s); the first "
+        "three are also shown for the nominal variant where the jobs ran compare=[nominal]",
+    )
     ap.add_argument("--csv", default=None, help="also write the table as CSV")
     args = ap.parse_args(argv)
     if not Path(args.sweep_dir).is_dir():

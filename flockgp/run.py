@@ -20,7 +20,6 @@ import shutil
 import sys
 import warnings
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from importlib.resources import files
 from pathlib import Path
 
@@ -33,9 +32,10 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from flockgp import io, schema
+from flockgp import io, runtime, schema
 from flockgp.errors import ParameterError
 from flockgp.metrics import Objective, summary
+from flockgp.schema import RunSchema
 from flockgp.simulate import SimConfig, simulate
 
 __all__ = [
@@ -59,18 +59,6 @@ class ConfigError(ValueError):
     def __init__(self, key: str, value: object, why: str):
         self.key, self.value, self.why = key, value, why
         super().__init__(f"{key}={value!r}: {why}")
-
-
-@dataclass
-class RunSchema:
-    """The top-level keys of conf/config.yaml."""
-
-    seed: int = 0
-    progress: bool = True
-    compare: list[str] = field(default_factory=list)
-    objective: Objective = Objective.lyapunov_normalized_final
-    settle_tol: float = 1e-3
-    figures: bool = True
 
 
 def _unwrap(exc: BaseException) -> BaseException:
@@ -154,25 +142,45 @@ def make_controller(cfg: DictConfig, node: DictConfig, sim: SimConfig, graph, di
         return make(learner=learner, **runtime)
 
 
-def run_variants(cfg: DictConfig, progress: bool = False) -> dict[str, io.VariantRun]:
+def label(cfg: DictConfig, graph, disturbance: str) -> str:
+    """What a run is, in one line: scenario, controllers, the GP setting, sizes and horizon."""
+    ctrl = f"{cfg.controller.name}" + (f" vs {', '.join(cfg.compare)}" if cfg.compare else "")
+    kernel = str(cfg.kernel._target_).rsplit(".", 1)[-1].rstrip("_")
+    if "nu" in cfg.kernel:
+        kernel += f" {cfg.kernel.nu}"
+    gp = f"; {kernel} kernel, {cfg.gp.model} GP, budget {cfg.gp.budget}"
+    learns = cfg.controller.get("learner") is not None or "learning" in cfg.compare
+    return (
+        f"{graph.name} / {disturbance}: {ctrl}{gp if learns else ''}; "
+        f"n = {graph.n}, d = {graph.dim}, B = {cfg.sim.batch}, T = {float(cfg.sim.T):g} s"
+    )
+
+
+def run_variants(cfg: DictConfig, progress: bool = False, out_dir=None) -> dict[str, io.VariantRun]:
     """Simulate the configured controller and then each ``compare`` variant; returns
     {name: VariantRun}, the main controller first. Every config is checked before any runs."""
     with config_group(None):
-        top = {k: cfg[k] for k in ("seed", "progress", "objective", "settle_tol", "figures")}
+        keys = ("seed", "progress", "objective", "settle_tol", "figures", "figure_format")
+        top = {k: cfg[k] for k in keys if k in cfg}
         if not OmegaConf.is_list(cfg.compare):
             raise ParameterError("compare", cfg.compare, "must be a list of controller presets")
         schema.check_fields(RunSchema, {**top, "compare": list(cfg.compare)})
+        threads = runtime.resolve_threads(cfg.get("threads", "auto"), 1)
     torch.manual_seed(int(cfg.seed))
     sim, graph, dist = build(cfg)
     nodes = {None: cfg.controller, **{v: controller_node(cfg, v) for v in cfg.compare}}
     ctrls = {v: make_controller(cfg, node, sim, graph, dist) for v, node in nodes.items()}
+    names = [c.name for c in ctrls.values()]
+    for variant, ctrl in list(ctrls.items())[1:]:
+        if names.count(ctrl.name) > 1:
+            raise ConfigError("compare", variant, f"names the controller {ctrl.name!r} twice")
+    threads = runtime.apply_threads(cfg.get("threads", "auto"), graph.n * sim.batch)
+    log.info(runtime.start_line(f"{label(cfg, graph, dist.name)}; {threads} thread(s)", out_dir))
     runs: dict[str, io.VariantRun] = {}
-    for variant, ctrl in ctrls.items():
-        if ctrl.name in runs:
-            raise ConfigError("compare", variant, f"names the main controller {ctrl.name!r}")
+    for ctrl in ctrls.values():
         res = simulate(graph, ctrl, dist, sim, seed=int(cfg.seed), progress=progress)
         metrics = summary(res, settle_tol=cfg.settle_tol)
-        metrics.update(graph=graph.name, disturbance=dist.name, n=graph.n)
+        metrics.update(graph=graph.name, disturbance=dist.name, n=graph.n, threads=threads)
         if ctrl.learner is not None:
             metrics["gp"] = io.gp_report(ctrl.learner)[0]
         runs[ctrl.name] = io.VariantRun(res, metrics, ctrl)
@@ -182,13 +190,15 @@ def run_variants(cfg: DictConfig, progress: bool = False) -> dict[str, io.Varian
 def run_config(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
     """Run the configured controller and its ``compare`` variants; write the artifacts to
     ``out_dir`` when given. Returns the metrics (each variant's under ``compare``)."""
-    progress = bool(cfg.progress) and sys.stderr.isatty()
-    runs = run_variants(cfg, progress=progress)
+    runs = run_variants(cfg, progress=bool(cfg.progress), out_dir=out_dir)
     if out_dir is not None:
-        name = next(iter(runs.values())).metrics
-        title = f"{name['graph']} / {name['disturbance']}"
-        io.write_artifacts(out_dir, runs, figures=bool(cfg.figures), title=title)
-    return io.combined_metrics(runs)
+        first = next(iter(runs.values()))
+        title = label(cfg, first.result.framework, first.metrics["disturbance"])
+        fmt = cfg.get("figure_format", "png")
+        io.write_artifacts(out_dir, runs, figures=bool(cfg.figures), title=title, figure_format=fmt)
+    metrics = io.combined_metrics(runs)
+    log.info(runtime.end_line(metrics, out_dir))
+    return metrics
 
 
 def compose(overrides: list[str] | tuple[str, ...] = ()) -> DictConfig:
@@ -245,12 +255,10 @@ def _app(cfg: DictConfig) -> float:
     failed = _failures(metrics)
     for name, m in failed:
         why = m.get("error") or f"NaN/inf or |state| > sim.max_state={cfg.sim.max_state}"
-        msg = (
-            f"{name} run {m['status']} at t={m['stopped_at']:.4g} s ({why}); "
+        log.error(
+            f"error: {name} run {m['status']} at t={m['stopped_at']:.4g} s ({why}); "
             f"kept {m['t_final']:.4g} s of records in {out}"
         )
-        log.error(msg)
-        print(f"flockgp: error: {msg}", file=sys.stderr)
     if failed:
         if hc.mode != RunMode.MULTIRUN:
             sys.exit(3)
@@ -260,7 +268,13 @@ def _app(cfg: DictConfig) -> float:
 
 
 def main() -> None:
-    """Console entry point (``flockgp`` / ``python -m flockgp.run``)."""
+    """Console entry point (``flockgp`` / ``python -m flockgp.run``); ``--help`` describes
+    the groups and keys (Hydra's own options: ``--hydra-help``)."""
+    if any(a in ("--help", "-h") for a in sys.argv[1:]):
+        from flockgp.cli_help import help_text
+
+        print(help_text())
+        return
     _app()
 
 

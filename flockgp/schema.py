@@ -17,6 +17,7 @@ import importlib
 import inspect
 import types
 import typing
+from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any
 
@@ -24,8 +25,10 @@ from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from flockgp.errors import ParameterError
+from flockgp.io import FigureFormat
+from flockgp.metrics import Objective
 
-__all__ = ["check_node", "check_fields", "locate", "schema_of"]
+__all__ = ["RunSchema", "check_fields", "check_node", "locate", "schema_of"]
 
 _SIMPLE = (int, float, bool, str)
 
@@ -56,8 +59,8 @@ def _field_type(hint) -> Any:
     return Any
 
 
-def schema_of(target, keys) -> type:
-    """A dataclass with one typed field per key of ``keys`` (parameters of ``target``)."""
+def schema_of(target, node) -> type:
+    """A dataclass with one typed field per key of ``node`` (parameters of ``target``)."""
     func = target.__init__ if isinstance(target, type) else target
     try:
         hints = typing.get_type_hints(func)
@@ -65,13 +68,13 @@ def schema_of(target, keys) -> type:
         hints = {}
     params = inspect.signature(target).parameters
     fields = []
-    for key in keys:
+    for key in node:
         if key in ("_target_", "_partial_"):
             fields.append((key, Any))
             continue
         if key not in params:
             name = getattr(target, "__qualname__", str(target))
-            raise ParameterError(key, "?", f"is not a parameter of {name}")
+            raise ParameterError(key, node[key], f"is not a parameter of {name}")
         fields.append((key, _field_type(hints.get(key, Any))))
     return dataclasses.make_dataclass(f"{getattr(target, '__name__', 'Target')}Schema", fields)
 
@@ -91,4 +94,18 @@ def check_node(node: dict) -> None:
     """Check a resolved group node ``{_target_: ..., key: value, ...}`` against the signature
     of its target (nested nodes with their own ``_target_`` are checked on their own)."""
     target = locate(node["_target_"])
-    check_fields(schema_of(target, node.keys()), node)
+    check_fields(schema_of(target, node), node)
+
+
+@dataclass
+class RunSchema:
+    """The top-level keys of conf/config.yaml."""
+
+    seed: int = 0
+    progress: bool = True
+    compare: list[str] = field(default_factory=list)
+    objective: Objective = Objective.lyapunov_normalized_final
+    settle_tol: float = 1e-3
+    figures: bool = True
+    threads: Any = "auto"
+    figure_format: FigureFormat = FigureFormat.png

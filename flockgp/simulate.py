@@ -7,6 +7,7 @@ controller's: the loop reaches it only through the controller.
 
 from __future__ import annotations
 
+import logging
 import math
 import sys
 import time
@@ -24,6 +25,8 @@ from flockgp.integrate import odeint_rk4, record_count
 from flockgp.layout import batch_major, to_agent_major
 
 __all__ = ["DType", "SimConfig", "SimResult", "initial_state", "simulate"]
+
+log = logging.getLogger(__name__)
 
 
 class DType(str, Enum):
@@ -147,12 +150,26 @@ class _Monitor:
         learner = controller.learner
         self.sample_steps = round(learner.sample_every / sim.dt) if learner is not None else 0
         self.sample_steps = max(1, self.sample_steps) if learner is not None else 0
-        self.bar = None
-        if progress:
+        self.bar, self.log_every = None, 0
+        if progress == "bar":
             from tqdm.auto import tqdm
 
             self.bar = tqdm(total=sim.steps, desc=controller.name, unit="step", leave=False)
             self.bar_every = max(1, sim.steps // 200)
+        elif progress == "log":  # a log, a notebook, a cluster job: a line every 10%, 5 s apart
+            self.log_every, self.started = max(1, sim.steps // 10), time.perf_counter()
+            self.logged = self.started
+
+    def _log_progress(self, k: int, t: float) -> None:
+        now = time.perf_counter()
+        if now - self.logged < 5.0:
+            return
+        self.logged = now
+        rate = k / max(now - self.started, 1e-9)
+        log.info(
+            "%s: t = %.4g / %.4g s, %.0f steps/s, %.0f s left",
+            self.c.name, t, self.sim.T, rate, (self.sim.steps - k) / rate,
+        )  # fmt: skip
 
     def force(self, x: Tensor) -> Tensor:
         if self.dist is None:
@@ -180,17 +197,19 @@ class _Monitor:
             try:
                 learner.maybe_switch(t)
             except NumericalError as exc:
-                self.status, self.stopped_at, self.error = "failed", t, str(exc)
+                self.status, self.stopped_at, self.error = "failed", round(t, 9), str(exc)
                 return True
         if recorded:
             self.record(x, f)
         if recorded or k % self.check_every == 0:
             a = x.abs().max()
             if not bool(torch.isfinite(a)) or float(a) > self.sim.max_state:
-                self.status, self.stopped_at = "diverged", t
+                self.status, self.stopped_at = "diverged", round(t, 9)
                 return True
         if self.bar is not None and k % self.bar_every == 0:
             self.bar.update(self.bar_every)
+        if self.log_every and k % self.log_every == 0 and k < self.sim.steps:
+            self._log_progress(k, t)
         return False
 
 
@@ -204,7 +223,9 @@ def simulate(
 ) -> SimResult:
     """Simulate eq. (6) under ``controller`` with the true force ``disturbance``.
 
-    ``progress=None`` shows a bar only when stderr is a terminal and the run is long.
+    ``progress``: True shows a bar on a terminal and otherwise logs a line every 10% of the run
+    (logger ``flockgp.simulate``, level INFO); None shows the bar only on a terminal and for a
+    long run; False shows nothing.
     """
     learner = controller.learner
     if learner is not None and (learner.n, learner.batch) != (framework.n, sim.batch):
@@ -214,8 +235,11 @@ def simulate(
     x0 = initial_state(framework, sim, seed)
     steps = sim.steps
     n_rec = record_count(steps, sim.record_every)
+    tty = sys.stderr.isatty()
     if progress is None:
-        progress = sys.stderr.isatty() and steps >= 2000
+        progress = "bar" if tty and steps >= 2000 else None
+    elif progress:
+        progress = "bar" if tty else "log"
     shape = (framework.n, sim.batch, framework.dim)
     mon = _Monitor(controller, disturbance, sim, n_rec, shape, progress)
     field = closed_loop(controller, disturbance)
@@ -232,7 +256,8 @@ def simulate(
     done = int(round(float(ts[-1]) / sim.dt))
     if mon.status == "diverged":  # keep what was recorded before the bound was crossed
         good = torch.isfinite(xs).flatten(1).all(1) & (xs.abs().flatten(1).amax(1) <= sim.max_state)
-        r = min(r, int(good.long().cumprod(0).sum()))
+        # the initial state is kept even where it is already beyond the bound
+        r = max(1, min(r, int(good.long().cumprod(0).sum())))
 
     def out(buf: Tensor) -> Tensor:  # (R, n, B, d) -> (R, B, n, d)
         return batch_major(buf[:r], dim=1).contiguous()

@@ -119,6 +119,7 @@ BAD = {
             f"graph.edges={_lst(K5_MINUS_EDGE)}",
             f"graph.q0={_lst(SIX_Q0)}",
             f"graph.distances={_lst([300.0] * 9)}",
+            "graph.shape=null",
         ],
         "graph.edges",
         "connected",
@@ -129,6 +130,7 @@ BAD = {
             f"graph.edges={_lst(K4)}",
             f"graph.q0={_lst(FOUR_Q0)}",
             f"graph.distances={_lst([300.0] * 6)}",
+            "graph.shape=null",
         ],
         "graph.edges",
         "minimally rigid",
@@ -140,7 +142,11 @@ BAD = {
     ),
     "missing-agent": (["graph=custom", "graph.edges=[[0,1],[1,2],[0,3]]"], "graph.edges", "3"),
     "q0-shape": (["graph=custom", "graph.q0=[[0,0,0],[1,1,1],[2,2,2]]"], "graph.q0", "shape"),
-    "distance-zero": (["graph=custom", "graph.distances=[300,0,300]"], "graph.distances", ""),
+    "distance-zero": (
+        ["graph=custom", "graph.distances=[300,0,300]", "graph.shape=null"],
+        "graph.distances",
+        "",
+    ),
     "dt-zero": (["sim.dt=0"], "sim.dt", ""),
     "T-negative": (["sim.T=-1"], "sim.T", ""),
     "budget-zero": (["gp.budget=0"], "gp.budget", ""),
@@ -228,3 +234,34 @@ def test_multirun_writes_one_metrics_per_job(tmp_path):
     assert got["tetra"]["disturbance"] == "tetra"
     for m in got.values():
         assert m["t_final"] == pytest.approx(0.2)
+
+
+# ------------------------------------------------------------------ first contact
+@pytest.mark.slow
+def test_a_run_says_what_it_does_and_where(tmp_path):
+    """Not a terminal: a start line, an end line with the numbers and the directory, in stderr
+    and in run.log; the default run directory is named by date, time, graph and controller."""
+    proc = cli(tmp_path, "graph=triangle", "sim.T=0.3", "figures=false")
+    assert proc.returncode == 0, proc.stderr
+    (run_dir,) = (tmp_path / "outputs").glob("*/*")
+    assert run_dir.name.endswith("-triangle-learning"), run_dir.name
+    lines = proc.stderr.strip().splitlines()
+    assert lines[0].startswith("flockgp: start: triangle / cohesion: learning")
+    assert "1 thread(s)" in lines[0] and str(run_dir) in lines[0]
+    assert lines[-1].startswith("flockgp: done in ") and "|delta|" in lines[-1]
+    assert str(run_dir) in lines[-1]
+    log = (run_dir / "run.log").read_text()
+    assert "start: triangle / cohesion" in log and "done in " in log
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert metrics["threads"] == 1 and metrics["status"] == "ok"
+    assert 0 <= metrics["force_error_relative"] < 1
+    assert (run_dir / ".hydra" / "overrides.yaml").exists()
+
+
+def test_help_lists_groups_options_and_keys(tmp_path):
+    proc = cli(tmp_path, "--help", timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    expected = ["graph (default: tetra)", "controller (default: learning)", "known", "svgp"]
+    expected += ["gp.budget = 200:", "controller.k_v = 1.0:", "sim.dt = 1.0e-3:", "threads = auto:"]
+    for text in expected:
+        assert text in proc.stdout, text

@@ -103,7 +103,8 @@ def test_graph_options(option):
 )
 def test_graph_alone_brings_its_disturbance(graph, disturbance):
     cfg = compose_config([f"graph={graph}"])
-    assert cfg.disturbance.name == disturbance
+    # none.yaml leaves the name to the terms: "none" without any, "custom" with some
+    assert cfg.disturbance.name == (None if disturbance == "none" else disturbance)
     assert instantiate(cfg.disturbance).name == disturbance
 
 

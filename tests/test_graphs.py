@@ -259,7 +259,8 @@ def test_henneberg_bad_arguments(bad, param):
 
 # ------------------------------------------------------------------ rank checks and errors
 def _framework(**kw):
-    base = graph_values("custom")  # 2D triangle, distances 300
+    # conf/graph/custom.yaml: a 2D triangle given by its target shape; here by distances 300
+    base = {**graph_values("custom"), "shape": None, "distances": [300.0] * 3}
     base.update(kw)
     return framework(**base)
 

@@ -174,3 +174,47 @@ def test_forced_cholesky_failure_exits_3_and_keeps_artifacts(tmp_path):
     assert metrics["stopped_at"] == pytest.approx(0.05)  # the first data switch
     assert (out / "trajectory.npz").exists() and (out / ".hydra" / "config.yaml").exists()
     assert "Cholesky" in (out / "run.log").read_text()
+
+
+def test_a_state_beyond_the_bound_at_the_start_diverges_at_t0():
+    """The initial record is kept, so the run still has metrics (status diverged at t = 0)."""
+    runs = run_variants(compose(["graph=triangle", "controller=nominal", "sim.max_state=100"]))
+    m = runs["nominal"].metrics
+    assert m["status"] == "diverged" and 0 < m["stopped_at"] <= 0.01  # the first bound check
+    assert m["t_final"] == 0.0 and runs["nominal"].result.q.shape[0] == 1
+
+
+def test_an_unknown_key_shows_its_value():
+    with pytest.raises(ConfigError) as info:
+        run_variants(compose(["+gp.budgte=10"]))
+    assert str(info.value).startswith("gp.budgte=10: is not a parameter of GPLearner")
+
+
+@pytest.mark.parametrize(
+    "threads,states,want",
+    [("auto", 4, 1), ("auto", 65535, 1), ("auto", 65536, "cores"), (3, 4, 3), (1, 10**6, 1)],
+)
+def test_thread_policy(threads, states, want):
+    import os
+
+    from flockgp.runtime import resolve_threads
+
+    assert resolve_threads(threads, states) == (os.cpu_count() if want == "cores" else want)
+
+
+@pytest.mark.parametrize("bad", ["many", 0, -2, 1.5, True])
+def test_bad_thread_counts_name_the_key(bad):
+    with pytest.raises(ConfigError) as info:
+        run_variants(compose(["sim.T=0.1", f"threads={str(bad).lower()}"]))
+    assert info.value.key == "threads"
+
+
+def test_thread_count_is_applied_and_recorded():
+    before = torch.get_num_threads()
+    try:
+        runs = run_variants(
+            compose(["graph=triangle", "controller=nominal", "threads=2", "sim.T=0.1"])
+        )
+        assert runs["nominal"].metrics["threads"] == 2 == torch.get_num_threads()
+    finally:
+        torch.set_num_threads(before)

@@ -4,8 +4,8 @@
 # a second and RK4 at dt = 1e-3 is accurate; a force of 300 then visibly deforms the shape.
 _target_: flockgp.control.FlockingController
 _partial_: true
-name: nominal
-k_v: 1.0
-k_e: 2.0e-5
+name: nominal    # the label in results, figures and compare/<name>/
+k_v: 1.0         # velocity-consensus (alignment) gain
+k_e: 2.0e-5      # shape gain on the potential 1/4 (|z_k|^2 - d_k^2)^2
 prior: none      # f_hat: none | oracle | {_target_: your.module.f_hat, _partial_: true}
 learner: null    # mu: null, or ${gp} for the learning law

@@ -1,4 +1,6 @@
-# No paper disturbance goes with this graph: f = 0.
-defaults:
-  - none
-  - _self_
+# A disturbance of your own, written on the command line, e.g.
+#   python -m flockgp.run graph=custom disturbance=custom 'disturbance.agents={2:{x:[{const:20}]}}'
+# or in a yaml file of this group (see README). With no terms, f = 0.
+_target_: flockgp.disturbances.Disturbance
+name: null     # "custom" where there are terms, "none" where there are none
+agents: null

@@ -7,5 +7,5 @@ batch: 1           # K seeded copies in one tensor batch; member 0 is unperturbe
 perturb_q: 20.0    # std of the initial-position perturbation of members 1..K-1
 perturb_v: 2.0     # std of the initial-velocity perturbation
 max_state: 1.0e8   # |q| or |v| beyond this marks the run diverged
-device: cpu
-dtype: float64
+device: cpu        # cpu | cuda | cuda:k
+dtype: float64     # float64 | float32

@@ -153,7 +153,7 @@ class GPLearner:
         noise = torch.randn(y.shape, generator=self._gen, dtype=y.dtype, device=y.device)
         stored = self.data.add(gp_inputs(x, self.inputs), y + self.noise_std * noise)
         if stored:
-            self.sample_times.append(float(t))
+            self.sample_times.append(round(float(t), 9))
         return stored
 
     def maybe_switch(self, t: float) -> bool:
@@ -169,7 +169,7 @@ class GPLearner:
         if self.model.fit_at and self.model.fit_at[-1] == m:
             self._m_fitted = m
         self._m_switched = m
-        self.switch_times.append(float(t))
+        self.switch_times.append(round(float(t), 9))
         while self._next_update <= t + 1e-9 * max(1.0, abs(t)):
             self._next_update += self.update_every
         return True
@@ -195,6 +195,7 @@ class GPLearner:
 
     def summary(self) -> dict:
         """The schedule's facts, plain Python (for metrics.json)."""
+        fits = self.model.fit_times
         return {
             "model": self.model.kind.value,
             "inputs": self.inputs.value,
@@ -202,9 +203,10 @@ class GPLearner:
             "budget": self.budget,
             "dropped": self.data.dropped,
             "switches": self.switches,
-            "switch_times": list(self.switch_times),
+            "first_switch_time": self.switch_times[0] if self.switch_times else None,
             "last_switch_time": self.switch_times[-1] if self.switch_times else None,
-            "fit_times": list(self.model.fit_times),
+            "fits": len(fits),
+            "fit_time_s": sum(fits),
             "fit_at_m": list(self.model.fit_at),
         }
 

@@ -96,7 +96,9 @@ def test_finitely_many_switches(budget, update_every, sample_every, gen):
     # the last switch happened right after the budget filled, never later
     t_full = learner.sample_times[-1]
     assert t_full <= s["last_switch_time"] <= t_full + update_every + 1e-9
-    assert np.all(np.diff(s["switch_times"]) >= update_every - 1e-9)
+    assert np.all(np.diff(arrays["switch_times"]) >= update_every - 1e-9)
+    assert s["first_switch_time"] == arrays["switch_times"][0]
+    assert s["last_switch_time"] == arrays["switch_times"][-1]
     assert not learner.maybe_switch(1e6)
     assert learner.switches == s["switches"]
     # gp.npz arrays are batch-major: X (B, n, m, p), t (m,), lengthscale (B, n, d, p)

@@ -21,14 +21,14 @@ GP_KEYS = {
     "budget",
     "dropped",
     "switches",
-    "switch_times",
+    "first_switch_time",
     "last_switch_time",
-    "fit_times",
+    "fits",
+    "fit_time_s",
     "fit_at_m",
     "lengthscale",
     "outputscale",
     "noise",
-    "kernel_normalized",
 }
 
 
@@ -56,7 +56,13 @@ def test_kernel_gp_option_runs(kernel, model, tmp_path):
     assert set(gp) == GP_KEYS
     assert gp["model"] == model and gp["m"] == 12 and gp["budget"] == 12
     assert gp["switches"] >= 2
-    assert all(math.isfinite(x) for x in gp["fit_times"])
+    assert gp["fits"] >= 1 and math.isfinite(gp["fit_time_s"]) and gp["fit_time_s"] > 0
+    for key in ("lengthscale", "outputscale", "noise"):
+        spread = gp[key]
+        if spread is None:  # a sum or product kernel has no single lengthscale or outputscale
+            assert kernel in ("sum", "product") and key != "noise", key
+            continue
+        assert spread["min"] <= spread["median"] <= spread["max"], key
     saved = json.loads((tmp_path / "metrics.json").read_text())
     assert saved["controller"] == "learning"
     assert saved["gp"]["switches"] == gp["switches"]

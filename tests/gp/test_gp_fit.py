@@ -51,14 +51,15 @@ def test_fit_recovers_lengthscale(prior_draws, optimizer, lr, iters):
     )
     seconds = learner.fit_offline(X, Y)
     assert seconds > 0
-    summary = gp_report(learner)[0]
-    est = np.asarray(summary["lengthscale"])  # (B, n, d, p), input units
+    summary, arrays = gp_report(learner)
+    est = arrays["lengthscale"]  # (B, n, d, p), input units
     assert est.shape == (B, n, 2, 2)
     np.testing.assert_allclose(est, np.broadcast_to(TRUE_LS, est.shape), rtol=0.2)
-    noise = np.asarray(summary["noise"])
+    noise = arrays["noise"]
     assert noise.shape == (B, n, 2)
     np.testing.assert_allclose(noise, 0.01, rtol=0.5)
-    assert summary["switches"] == 1 and len(summary["fit_times"]) == 1
+    assert summary["switches"] == 1 and summary["fits"] == 1 and len(arrays["fit_times"]) == 1
+    assert summary["lengthscale"]["median"] == pytest.approx(float(np.median(est)))
 
 
 @pytest.mark.parametrize("kernel", ["rbf", "matern52"])

@@ -1,0 +1,53 @@
+"""``python -m flockgp.run --help``: the config groups, their options and what each key means,
+read from the packaged configs' own comments (``key: value  # what it is``)."""
+
+from __future__ import annotations
+
+import re
+from importlib.resources import files
+
+__all__ = ["help_text"]
+
+GROUPS = ("graph", "disturbance", "controller", "kernel", "gp", "sim", "experiment")
+_KEY = re.compile(r"^([A-Za-z_][\w]*):\s*(.*?)\s*#\s*(.+)$")
+
+
+def _doc(text: str) -> str:
+    """The first comment line of a yaml file (its one-line description)."""
+    for line in text.splitlines():
+        if line.startswith("#") and not line.startswith("# @package"):
+            return line.lstrip("# ").strip()
+    return ""
+
+
+def _keys(text: str) -> list[tuple[str, str, str]]:
+    """(key, value, comment) of the top-level keys that carry an inline comment."""
+    return [m.groups() for m in map(_KEY.match, text.splitlines()) if m]
+
+
+def help_text() -> str:
+    conf = files("flockgp.conf")
+    top = (conf / "config.yaml").read_text()
+    defaults = dict(re.findall(r"^\s+- (\w+): (\S+)", top, flags=re.M))
+    out = [
+        "flockgp: rigidity-based flocking control with Gaussian processes.",
+        "",
+        "usage: python -m flockgp.run [group=option ...] [key=value ...] [-m for a sweep]",
+        "       e.g. python -m flockgp.run graph=tetra kernel=matern gp.budget=100",
+        "",
+        "top-level keys:",
+    ]
+    out += [f"  {k} = {v}: {c}" for k, v, c in _keys(top)]
+    for group in GROUPS:
+        options = sorted(p.name[:-5] for p in (conf / group).iterdir() if p.name.endswith(".yaml"))
+        default = defaults.get(group, "")
+        out += ["", f"{group} (default: {default}):"]
+        for name in options:
+            out.append(f"  {name:22s} {_doc((conf / group / f'{name}.yaml').read_text())}")
+        seen: dict[str, tuple[str, str]] = {}  # commented keys, the default option's first
+        for name in sorted(options, key=lambda o: o != default):
+            for k, v, c in _keys((conf / group / f"{name}.yaml").read_text()):
+                seen.setdefault(k, (v, c))
+        out += [f"    {group}.{k} = {v}: {c}" for k, (v, c) in seen.items()]
+    out += ["", "Hydra's own options: python -m flockgp.run --hydra-help"]
+    return "\n".join(out)

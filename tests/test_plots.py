@@ -1,0 +1,66 @@
+"""Figures: every axis labelled, legends for agents, start, end and desired shape, one style per
+variant, the batch member named; and the backend is never touched (see test_imports)."""
+
+from __future__ import annotations
+
+import pytest
+
+from flockgp import plots
+from flockgp.run import compose, run_variants
+
+
+@pytest.fixture(scope="module", params=["triangle", "tetra"])
+def runs(request):
+    cfg = compose(
+        [f"graph={request.param}", "sim.T=0.3", "sim.batch=2", "compare=[known,nominal]"]
+        + ["gp.budget=8", "gp.iters=3", "gp.warm_iters=1", "figures=false"]
+    )
+    return run_variants(cfg)
+
+
+def _figures(runs):
+    results = {name: r.result for name, r in runs.items()}
+    return {**plots.run_figures(results["learning"], "a title"), **plots.compare_figures(results)}
+
+
+def test_every_axis_is_labelled(runs):
+    figs = _figures(runs)
+    assert set(figs) == {"trajectories", "metrics", "forces", "compare_trajectories",
+                         "compare_metrics"}  # fmt: skip
+    for name, fig in figs.items():
+        for ax in fig.axes:
+            assert ax.get_xlabel() and ax.get_ylabel(), (name, ax.get_title())
+            if hasattr(ax, "get_zlabel"):
+                assert ax.get_zlabel(), name
+
+
+def test_trajectory_legend_names_agents_start_end_and_shape(runs):
+    fig = plots.trajectories_figure(runs["learning"].result)
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    n = runs["learning"].result.framework.n
+    assert labels == [f"agent {i + 1}" for i in range(n)] + [
+        "start",
+        "final formation",
+        "desired shape",
+    ]
+
+
+def test_each_variant_keeps_its_style(runs):
+    fig = _figures(runs)["compare_metrics"]
+    for line in fig.axes[0].get_lines():
+        color, style = plots.VARIANT_STYLE[line.get_label()]
+        assert matplotlib_color(line.get_color()) == matplotlib_color(color)
+        assert line.get_linestyle() == {"-": "-", ":": ":", "--": "--"}[style]
+
+
+def matplotlib_color(c):
+    from matplotlib.colors import to_rgba
+
+    return to_rgba(c)
+
+
+def test_batch_member_is_named_and_panels_share_a_scale(runs):
+    figs = _figures(runs)
+    assert "batch member 0 of 2" in figs["metrics"].get_suptitle()
+    axes = figs["compare_trajectories"].axes
+    assert len({ax.get_xlim() for ax in axes}) == 1 and len({ax.get_ylim() for ax in axes}) == 1

@@ -1,0 +1,68 @@
+"""The README's commands, recipes and Python snippet run as written, with short horizons.
+
+Every ``python -m flockgp.run ...`` line of the README's bash blocks is run with
+``sim.T=0.2 figures=false`` appended (a later override wins), except those that need a cluster;
+every python block runs as written.
+"""
+
+from __future__ import annotations
+
+import re
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+BLOCKS = re.findall(r"```(\w+)\n(.*?)```", README, flags=re.S)
+SHORT = ["sim.T=0.2", "figures=false", "gp.iters=3", "gp.warm_iters=1"]
+
+
+def _commands() -> list[str]:
+    out = []
+    for _lang, body in BLOCKS:
+        for line in body.splitlines():
+            line = line.split(" # ")[0].strip()
+            runs = "submitit" not in line and "--help" not in line  # a cluster; no run
+            if line.startswith("python -m flockgp.run") and runs:
+                out.append(line)
+    return out
+
+
+COMMANDS = _commands()
+PYTHON = [body for lang, body in BLOCKS if lang == "python"]
+
+
+def test_the_readme_has_the_examples_it_promises():
+    assert len(COMMANDS) >= 8 and PYTHON
+    assert any("experiment=" in c for c in COMMANDS) and any(" -m " in c for c in COMMANDS)
+    assert any("disturbance.agents=" in c for c in COMMANDS)
+    assert any("graph.shape=" in c for c in COMMANDS)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", COMMANDS)
+def test_readme_command_runs(command, tmp_path):
+    args = shlex.split(command)[3:]  # after `python -m flockgp.run`
+    multirun = "-m" in args or "--multirun" in args
+    where = f"hydra.sweep.dir={tmp_path / 'sweep'}" if multirun else f"hydra.run.dir={tmp_path}"
+    proc = subprocess.run(
+        [sys.executable, "-m", "flockgp.run", *args, *SHORT, where],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert list(tmp_path.rglob("metrics.json")), "no metrics.json"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("code", PYTHON, ids=[f"python-{i}" for i in range(len(PYTHON))])
+def test_readme_python_runs(code, tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=600
+    )
+    assert proc.returncode == 0, proc.stderr

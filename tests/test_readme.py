@@ -7,6 +7,7 @@ every python block runs as written.
 
 from __future__ import annotations
 
+import json
 import re
 import shlex
 import subprocess
@@ -46,6 +47,10 @@ def test_the_readme_has_the_examples_it_promises():
 @pytest.mark.parametrize("command", COMMANDS)
 def test_readme_command_runs(command, tmp_path):
     args = shlex.split(command)[3:]  # after `python -m flockgp.run`
+    if "--config-dir" in args:  # the README's yaml recipe, saved where it says
+        (yaml,) = [b for lang, b in BLOCKS if lang == "yaml" and "mine.yaml" in b]
+        (tmp_path / "myconf" / "disturbance").mkdir(parents=True)
+        (tmp_path / "myconf" / "disturbance" / "mine.yaml").write_text(yaml)
     multirun = "-m" in args or "--multirun" in args
     where = f"hydra.sweep.dir={tmp_path / 'sweep'}" if multirun else f"hydra.run.dir={tmp_path}"
     proc = subprocess.run(
@@ -56,7 +61,11 @@ def test_readme_command_runs(command, tmp_path):
         timeout=600,
     )
     assert proc.returncode == 0, proc.stderr
-    assert list(tmp_path.rglob("metrics.json")), "no metrics.json"
+    found = list(tmp_path.rglob("metrics.json"))
+    assert found, "no metrics.json"
+    if "disturbance=" in command:  # a custom disturbance keeps its name
+        name = "mine" if "disturbance=mine" in command else "custom"
+        assert json.loads(found[0].read_text())["disturbance"] == name
 
 
 @pytest.mark.slow

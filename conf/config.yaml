@@ -17,11 +17,15 @@ objective: lyapunov_normalized_final   # the metrics.json key that main() return
 settle_tol: 1.0e-3 # settling time: first time after which V/V(0) stays below this
 figures: true      # write figures/ (set false in large sweeps)
 figure_format: png # png | pdf | svg (vector, for papers)
+verbose: false     # show library warnings (on bad input, stderr is one line otherwise)
 threads: auto      # torch intra-op threads: auto (1 below 65536 agent states n*B, else all cores) | N
 
 hydra:
   job:
     chdir: false
+  callbacks:
+    sweep_summary:             # a multirun ends with a count of its jobs by status
+      _target_: flockgp.run.SweepSummary
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}-${hydra:runtime.choices.graph}-${hydra:runtime.choices.controller}
   sweep:

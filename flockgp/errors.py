@@ -16,6 +16,7 @@ __all__ = [
     "ParameterError",
     "check_choice",
     "check_count",
+    "check_nonnegative",
     "check_positive",
 ]
 
@@ -43,6 +44,14 @@ def check_positive(param: str, value: object) -> float:
     if not (x > 0 and math.isfinite(x)):
         raise ParameterError(param, value, "must be a positive finite number")
     return x
+
+
+def check_nonnegative(param: str, value: object) -> float:
+    """``value`` as a finite float >= 0, else :class:`ParameterError` naming ``param``."""
+    number = isinstance(value, int | float) and not isinstance(value, bool)
+    if not (number and 0 <= value < math.inf):
+        raise ParameterError(param, value, "must be a finite number >= 0")
+    return float(value)
 
 
 def check_count(param: str, value: object) -> int:

@@ -15,18 +15,23 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from flockgp.errors import ParameterError
+from flockgp.errors import ParameterError, check_count, check_nonnegative, check_positive
 from flockgp.rigidity import (
     DENSE_RANK_MAX_DOF,
+    edge_list,
     incidence,
     is_connected,
     laplacian,
     relative_positions,
     required_rank,
     rigidity_rank,
+    unrealizable_triangle,
 )
 
-__all__ = ["Framework", "framework", "henneberg"]
+__all__ = ["MAX_AGENTS", "Framework", "framework", "henneberg"]
+
+#: the largest Henneberg graph built (its growth is a Python loop, ~3 ms per agent)
+MAX_AGENTS = 100_000
 
 
 @dataclass
@@ -91,6 +96,10 @@ class Framework:
                 f"not minimally rigid: {n} agents in {dim}D need exactly {need} edges "
                 f"(|E| = {'2n-3' if dim == 2 else '3n-6'})",
             )
+        bad = unrealizable_triangle(self.edges.numpy(), self.distances.numpy())
+        if bad is not None and self.shape is None:
+            tri = "-".join(str(a + 1) for a in bad)
+            raise ParameterError("distances", f"triangle {tri}", "breaks the triangle inequality")
         if check_rank == "auto":
             check_rank = n * dim <= DENSE_RANK_MAX_DOF
             if not check_rank and not self.certified:
@@ -153,27 +162,7 @@ def framework(
     if d not in (2, 3):
         raise ParameterError("dim", d, "must be 2 or 3")
     v0_t = torch.zeros_like(q0_t) if v0 is None else _as_matrix("v0", v0, n, d)
-    try:
-        ef = np.asarray(edges, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ParameterError("edges", edges, "must be a list of [i, j] pairs") from None
-    if ef.size and not np.array_equal(ef, np.round(ef)):
-        raise ParameterError("edges", edges, "agent indices must be integers")
-    e = ef.astype(np.int64)
-    if e.ndim != 2 or e.shape[1] != 2:
-        raise ParameterError("edges", edges, "must be a list of [i, j] pairs")
-    bad = e[(e < 0).any(1) | (e >= n).any(1)]
-    if len(bad):
-        raise ParameterError(
-            "edges",
-            bad[0].tolist(),
-            f"index outside 0..{n - 1}: edges are 0-based pairs of the {n} agents",
-        )
-    if (e[:, 0] == e[:, 1]).any():
-        raise ParameterError("edges", e[e[:, 0] == e[:, 1]][0].tolist(), "is a self-loop")
-    key = np.sort(e, axis=1)
-    if len(np.unique(key, axis=0)) != len(key):
-        raise ParameterError("edges", edges, "contains a duplicate edge")
+    e = edge_list(edges, n)
     edges_t = torch.from_numpy(e)
     shape_t = None
     if shape is not None:
@@ -244,9 +233,14 @@ def henneberg(
     """
     if dim not in (2, 3):
         raise ParameterError("dim", dim, "must be 2 or 3")
-    if int(n) != n or n < dim + 1:
-        raise ParameterError("n", n, f"must be an integer >= {dim + 1} in {dim}D")
-    n = int(n)
+    n = check_count("n", n)
+    if not dim + 1 <= n <= MAX_AGENTS:
+        raise ParameterError("n", n, f"must be an integer from {dim + 1} to {MAX_AGENTS}")
+    scale = check_positive("scale", scale)
+    spread, speed = check_nonnegative("spread", spread), check_nonnegative("speed", speed)
+    jitter, candidates = check_nonnegative("jitter", jitter), check_count("candidates", candidates)
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ParameterError("seed", seed, "must be an integer")
     rng = np.random.default_rng(seed)
     pos = np.empty((n, dim))
     base = dim  # 2 vertices + 1 edge in 2D, a triangle in 3D

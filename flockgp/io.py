@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import tempfile
 from dataclasses import dataclass
 from enum import Enum
@@ -25,9 +26,12 @@ __all__ = [
     "VariantRun",
     "atomic_write",
     "combined_metrics",
+    "failed_variants",
     "gp_report",
     "load_trajectory",
+    "remove_run_record",
     "save_figures",
+    "sweep_summary",
     "trajectory_arrays",
     "write_artifacts",
     "write_json",
@@ -198,3 +202,44 @@ def combined_metrics(runs: dict[str, VariantRun]) -> dict:
             n: {k: v for k, v in runs[n].metrics.items() if k != "gp"} for n in names[1:]
         }
     return metrics
+
+
+def remove_run_record(out: Path) -> None:
+    """Remove what this run left in its Hydra dir after a config error (never the cwd)."""
+    try:
+        if out.resolve() == Path.cwd().resolve():
+            return
+        shutil.rmtree(out / ".hydra", ignore_errors=True)
+        for p in out.glob("*.log"):
+            p.unlink()
+        out.rmdir()  # only if empty
+    except OSError:
+        pass
+
+
+def failed_variants(metrics: dict) -> list[tuple[str, dict]]:
+    """(name, metrics) of the variants of a run whose status is not ok."""
+    runs = [(metrics["controller"], metrics), *metrics.get("compare", {}).items()]
+    return [(name, m) for name, m in runs if m.get("status", "ok") != "ok"]
+
+
+def sweep_summary(sweep_dir) -> tuple[str, int]:
+    """One line counting a sweep's jobs by status (ok, diverged, failed, invalid, crashed, or
+    killed where a job left no record), and the exit code: 2 if a job had bad input, else 3 if
+    one did not end ok, else 0."""
+    statuses: dict[str, list[str]] = {}
+    for hydra_dir in sorted(Path(sweep_dir).glob("*/.hydra")):
+        job = hydra_dir.parent
+        if (job / "metrics.json").exists():
+            bad = failed_variants(json.loads((job / "metrics.json").read_text()))
+            status = bad[0][1]["status"] if bad else "ok"
+        elif (job / "error.json").exists():
+            status = json.loads((job / "error.json").read_text())["status"]
+        else:
+            status = "killed"
+        statuses.setdefault(status, []).append(job.name)
+    counts = ", ".join(f"{len(v)} {k}" for k, v in sorted(statuses.items())) or "no jobs"
+    failed = {k: v for k, v in statuses.items() if k != "ok"}
+    where = "; ".join(f"{k}: jobs {', '.join(v)}" for k, v in failed.items())
+    line = f"sweep {sweep_dir}: {counts}" + (f" ({where})" if where else "")
+    return line, (2 if "invalid" in failed else 3) if failed else 0

@@ -12,8 +12,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from flockgp.errors import ParameterError
+
 __all__ = [
     "distance_map",
+    "edge_list",
     "incidence",
     "is_connected",
     "laplacian",
@@ -22,6 +25,7 @@ __all__ = [
     "rigidity_matrix",
     "rigidity_rank",
     "squared_distance_error",
+    "unrealizable_triangle",
 ]
 
 #: Above this many degrees of freedom d*n the dense rank test is skipped by default
@@ -108,3 +112,47 @@ def is_connected(edges: np.ndarray, n: int) -> bool:
     for i, j in np.asarray(edges).reshape(-1, 2):
         parent[find(int(i))] = find(int(j))
     return len({find(i) for i in range(n)}) == 1
+
+
+def edge_list(edges, n: int) -> np.ndarray:
+    """``edges`` as an (E, 2) int array of 0-based pairs of n agents: integers in range, no
+    self-loop, no duplicate (in either order); else ParameterError("edges")."""
+    try:
+        ef = np.asarray(edges, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ParameterError("edges", edges, "must be a list of [i, j] pairs") from None
+    if ef.size and not np.array_equal(ef, np.round(ef)):
+        raise ParameterError("edges", edges, "agent indices must be integers")
+    e = ef.astype(np.int64)
+    if e.ndim != 2 or e.shape[1] != 2:
+        raise ParameterError("edges", edges, "must be a list of [i, j] pairs")
+    bad = e[(e < 0).any(1) | (e >= n).any(1)]
+    if len(bad):
+        raise ParameterError(
+            "edges",
+            bad[0].tolist(),
+            f"index outside 0..{n - 1}: edges are 0-based pairs of the {n} agents",
+        )
+    if (e[:, 0] == e[:, 1]).any():
+        raise ParameterError("edges", e[e[:, 0] == e[:, 1]][0].tolist(), "is a self-loop")
+    key = np.sort(e, axis=1)
+    if len(np.unique(key, axis=0)) != len(key):
+        raise ParameterError("edges", edges, "contains a duplicate edge")
+    return e
+
+
+def unrealizable_triangle(edges: np.ndarray, distances: np.ndarray, rtol: float = 1e-9):
+    """The first triangle (i, j, k) of the graph whose desired side lengths break the triangle
+    inequality, so that no configuration realizes the distances; None if there is none."""
+    d = {(int(i), int(j)): float(x) for (i, j), x in zip(edges, distances, strict=True)}
+    d.update({(j, i): x for (i, j), x in list(d.items())})
+    nbrs: dict[int, set[int]] = {}
+    for i, j in d:
+        nbrs.setdefault(i, set()).add(j)
+    for (i, j), dij in d.items():
+        for k in nbrs[i] & nbrs[j]:
+            if i < j < k and 2 * max(dij, d[i, k], d[j, k]) > (1 + rtol) * (
+                dij + d[i, k] + d[j, k]
+            ):
+                return i, j, k
+    return None

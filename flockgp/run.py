@@ -16,7 +16,6 @@ Exit codes: 0 done; 2 bad input (one line on stderr naming the key and value, no
 from __future__ import annotations
 
 import logging
-import shutil
 import sys
 import warnings
 from contextlib import contextmanager
@@ -27,13 +26,14 @@ import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.errors import HydraException, InstantiationException
+from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from flockgp import io, runtime, schema
-from flockgp.errors import ParameterError
+from flockgp.errors import ParameterError, check_positive
 from flockgp.metrics import Objective, summary
 from flockgp.schema import RunSchema
 from flockgp.simulate import SimConfig, simulate
@@ -142,30 +142,18 @@ def make_controller(cfg: DictConfig, node: DictConfig, sim: SimConfig, graph, di
         return make(learner=learner, **runtime)
 
 
-def label(cfg: DictConfig, graph, disturbance: str) -> str:
-    """What a run is, in one line: scenario, controllers, the GP setting, sizes and horizon."""
-    ctrl = f"{cfg.controller.name}" + (f" vs {', '.join(cfg.compare)}" if cfg.compare else "")
-    kernel = str(cfg.kernel._target_).rsplit(".", 1)[-1].rstrip("_")
-    if "nu" in cfg.kernel:
-        kernel += f" {cfg.kernel.nu}"
-    gp = f"; {kernel} kernel, {cfg.gp.model} GP, budget {cfg.gp.budget}"
-    learns = cfg.controller.get("learner") is not None or "learning" in cfg.compare
-    return (
-        f"{graph.name} / {disturbance}: {ctrl}{gp if learns else ''}; "
-        f"n = {graph.n}, d = {graph.dim}, B = {cfg.sim.batch}, T = {float(cfg.sim.T):g} s"
-    )
-
-
 def run_variants(cfg: DictConfig, progress: bool = False, out_dir=None) -> dict[str, io.VariantRun]:
     """Simulate the configured controller and then each ``compare`` variant; returns
     {name: VariantRun}, the main controller first. Every config is checked before any runs."""
     with config_group(None):
         keys = ("seed", "progress", "objective", "settle_tol", "figures", "figure_format")
+        keys += ("verbose",)
         top = {k: cfg[k] for k in keys if k in cfg}
         if not OmegaConf.is_list(cfg.compare):
             raise ParameterError("compare", cfg.compare, "must be a list of controller presets")
         schema.check_fields(RunSchema, {**top, "compare": list(cfg.compare)})
         threads = runtime.resolve_threads(cfg.get("threads", "auto"), 1)
+        check_positive("settle_tol", cfg.settle_tol)
     torch.manual_seed(int(cfg.seed))
     sim, graph, dist = build(cfg)
     nodes = {None: cfg.controller, **{v: controller_node(cfg, v) for v in cfg.compare}}
@@ -174,8 +162,16 @@ def run_variants(cfg: DictConfig, progress: bool = False, out_dir=None) -> dict[
     for variant, ctrl in list(ctrls.items())[1:]:
         if names.count(ctrl.name) > 1:
             raise ConfigError("compare", variant, f"names the controller {ctrl.name!r} twice")
+    for ctrl in ctrls.values():
+        if ctrl.learner is not None and ctrl.learner.sample_every < sim.dt * (1 - 1e-9):
+            log.warning(f"gp.sample_every={ctrl.learner.sample_every} is shorter than "
+                        f"sim.dt={sim.dt}: the GPs sample every step")  # fmt: skip
+    with config_group("sim"):
+        runtime.check_recording(sim, graph.n, len(ctrls))
     threads = runtime.apply_threads(cfg.get("threads", "auto"), graph.n * sim.batch)
-    log.info(runtime.start_line(f"{label(cfg, graph, dist.name)}; {threads} thread(s)", out_dir))
+    log.info(
+        runtime.start_line(f"{runtime.label(cfg, graph, dist.name)}; {threads} thread(s)", out_dir)
+    )
     runs: dict[str, io.VariantRun] = {}
     for ctrl in ctrls.values():
         res = simulate(graph, ctrl, dist, sim, seed=int(cfg.seed), progress=progress)
@@ -193,7 +189,7 @@ def run_config(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
     runs = run_variants(cfg, progress=bool(cfg.progress), out_dir=out_dir)
     if out_dir is not None:
         first = next(iter(runs.values()))
-        title = label(cfg, first.result.framework, first.metrics["disturbance"])
+        title = runtime.label(cfg, first.result.framework, first.metrics["disturbance"])
         fmt = cfg.get("figure_format", "png")
         io.write_artifacts(out_dir, runs, figures=bool(cfg.figures), title=title, figure_format=fmt)
     metrics = io.combined_metrics(runs)
@@ -221,38 +217,44 @@ def run(overrides: list[str] | tuple[str, ...] = (), out_dir: str | Path | None 
     return run_config(compose(overrides), out_dir)
 
 
-def _cleanup(out: Path) -> None:
-    """Remove what this run left in its Hydra dir after a config error (never the cwd)."""
-    try:
-        if out.resolve() == Path.cwd().resolve():
-            return
-        shutil.rmtree(out / ".hydra", ignore_errors=True)
-        for p in out.glob("*.log"):
-            p.unlink()
-        out.rmdir()  # only if empty
-    except OSError:
-        pass
+class SweepSummary(Callback):
+    """At the end of a multirun: one line counting the jobs by status, and the sweep's exit
+    code, 2 if a job had bad input, else 3 if one diverged, failed or crashed, else 0."""
 
-
-def _failures(metrics: dict) -> list[tuple[str, dict]]:
-    runs = [(metrics["controller"], metrics), *metrics.get("compare", {}).items()]
-    return [(name, m) for name, m in runs if m.get("status", "ok") != "ok"]
+    def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
+        line, code = io.sweep_summary(config.hydra.sweep.dir)
+        print(f"flockgp: {line}", file=sys.stderr)
+        if code:
+            sys.exit(code)
 
 
 @hydra.main(version_base="1.3", config_path="pkg://flockgp.conf", config_name="config")
 def _app(cfg: DictConfig) -> float:
     hc = HydraConfig.get()
     out = Path(hc.runtime.output_dir)
+    multirun = hc.mode == RunMode.MULTIRUN
     try:
         with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", module="gpytorch")
+            if not cfg.get("verbose", False):  # library warnings only with verbose=true
+                warnings.simplefilter("ignore")
             metrics = run_config(cfg, out)
     except (ConfigError, OmegaConfBaseException, HydraException) as exc:
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         print(f"flockgp: error: {msg}", file=sys.stderr)
-        _cleanup(out)
-        sys.exit(2)
-    failed = _failures(metrics)
+        if not multirun:
+            io.remove_run_record(out)
+            sys.exit(2)
+        io.write_json(out / "error.json", {"status": "invalid", "error": msg})  # the sweep goes on
+        return float("inf")
+    except Exception as exc:  # noqa: BLE001 - a crash: the sweep goes on, a single run raises
+        if not multirun:
+            raise
+        log.exception("error: the job crashed")
+        io.write_json(
+            out / "error.json", {"status": "crashed", "error": f"{type(exc).__name__}: {exc}"}
+        )
+        return float("inf")
+    failed = io.failed_variants(metrics)
     for name, m in failed:
         why = m.get("error") or f"NaN/inf or |state| > sim.max_state={cfg.sim.max_state}"
         log.error(
@@ -260,7 +262,7 @@ def _app(cfg: DictConfig) -> float:
             f"kept {m['t_final']:.4g} s of records in {out}"
         )
     if failed:
-        if hc.mode != RunMode.MULTIRUN:
+        if not multirun:
             sys.exit(3)
         return float("inf")
     value = metrics.get(Objective(cfg.objective).value)

@@ -16,7 +16,9 @@ from flockgp.errors import ParameterError
 __all__ = [
     "AUTO_THREADS_MIN_STATES",
     "apply_threads",
+    "check_recording",
     "end_line",
+    "label",
     "resolve_threads",
     "start_line",
 ]
@@ -69,3 +71,33 @@ def end_line(metrics: dict, out_dir) -> str:
     wall = sum(m.get("wall_time_s") or 0.0 for _, m in runs)
     where = f"; artifacts in {out_dir}" if out_dir is not None else ""
     return f"done in {wall:.1f} s: " + " | ".join(parts) + where
+
+
+def label(cfg, graph, disturbance: str) -> str:
+    """What a run is, in one line: scenario, controllers, the GP setting, sizes and horizon."""
+    ctrl = f"{cfg.controller.name}" + (f" vs {', '.join(cfg.compare)}" if cfg.compare else "")
+    kernel = str(cfg.kernel._target_).rsplit(".", 1)[-1].rstrip("_")
+    if "nu" in cfg.kernel:
+        kernel += f" {cfg.kernel.nu}"
+    gp = f"; {kernel} kernel, {cfg.gp.model} GP, budget {cfg.gp.budget}"
+    learns = cfg.controller.get("learner") is not None or "learning" in cfg.compare
+    return (
+        f"{graph.name} / {disturbance}: {ctrl}{gp if learns else ''}; "
+        f"n = {graph.n}, d = {graph.dim}, B = {cfg.sim.batch}, T = {float(cfg.sim.T):g} s"
+    )
+
+
+def check_recording(sim, n: int, variants: int) -> None:
+    """Refuse a recording that would not fit in memory: 8 arrays of (records, B, n, d) per
+    variant (q, v, u, f, f_pred, f_std and the integrator's states)."""
+    from flockgp.integrate import record_count
+
+    records = record_count(sim.steps, sim.record_every)
+    size = torch.finfo(sim.torch_dtype).bits // 8
+    need = 8 * size * records * sim.batch * n * 3 * variants
+    have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    if need > 0.8 * have:
+        raise ParameterError(
+            "record_every", sim.record_every, f"{records} records of {sim.batch} x {n} agents "
+            f"would need about {need / 2**30:.3g} GiB of {have / 2**30:.3g} GiB: record less often",
+        )  # fmt: skip

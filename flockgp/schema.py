@@ -109,3 +109,4 @@ class RunSchema:
     figures: bool = True
     threads: Any = "auto"
     figure_format: FigureFormat = FigureFormat.png
+    verbose: bool = False

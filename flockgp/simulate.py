@@ -19,7 +19,14 @@ from torch import Tensor
 
 from flockgp.control import FlockingController, closed_loop
 from flockgp.disturbances import Disturbance
-from flockgp.errors import NumericalError, ParameterError, check_choice, check_count, check_positive
+from flockgp.errors import (
+    NumericalError,
+    ParameterError,
+    check_choice,
+    check_count,
+    check_nonnegative,
+    check_positive,
+)
 from flockgp.graphs import Framework
 from flockgp.integrate import odeint_rk4, record_count
 from flockgp.layout import batch_major, to_agent_major
@@ -64,16 +71,21 @@ class SimConfig:
         self.max_state = check_positive("max_state", self.max_state)
         self.record_every = check_count("record_every", self.record_every)
         self.batch = check_count("batch", self.batch)
-        for key in ("perturb_q", "perturb_v"):
-            value = getattr(self, key)
-            number = isinstance(value, int | float) and not isinstance(value, bool)
-            if not (number and 0 <= value < math.inf):
-                raise ParameterError(key, value, "must be a finite number >= 0")
+        self.perturb_q = check_nonnegative("perturb_q", self.perturb_q)
+        self.perturb_v = check_nonnegative("perturb_v", self.perturb_v)
         self.dtype = check_choice("dtype", self.dtype, DType)
-        if str(self.device).startswith("cuda") and not torch.cuda.is_available():
+        try:
+            device = torch.device(self.device)
+        except (RuntimeError, TypeError):
+            raise ParameterError("device", self.device, "must be cpu, cuda or cuda:k") from None
+        if device.type not in ("cpu", "cuda"):
+            raise ParameterError("device", self.device, "must be cpu, cuda or cuda:k")
+        if device.type == "cuda" and not torch.cuda.is_available():
             raise ParameterError("device", self.device, "CUDA is not available here")
         if self.dt > self.T:
             raise ParameterError("dt", self.dt, f"is longer than T={self.T}")
+        if abs(self.T / self.dt - round(self.T / self.dt)) > 1e-6 * max(1.0, self.T / self.dt):
+            raise ParameterError("T", self.T, f"must be a whole number of steps dt={self.dt}")
 
     @property
     def steps(self) -> int:

@@ -265,3 +265,128 @@ def test_help_lists_groups_options_and_keys(tmp_path):
     expected += ["gp.budget = 200:", "controller.k_v = 1.0:", "sim.dt = 1.0e-3:", "threads = auto:"]
     for text in expected:
         assert text in proc.stdout, text
+
+
+# ------------------------------------------------------------------ sweeps with failing jobs
+@pytest.mark.slow
+def test_a_sweep_survives_bad_and_diverging_jobs(tmp_path):
+    """Every good job finishes, each failure is recorded, and one line counts them."""
+    sweep = tmp_path / "sweep"
+    proc = cli(
+        tmp_path, "-m", "controller=nominal", "controller.k_v=1,0", "sim.max_state=1e8,500",
+        "sim.T=8", "figures=false", f"hydra.sweep.dir={sweep}",
+    )  # fmt: skip
+    assert proc.returncode == 2, proc.stderr  # a job had bad input
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"flockgp: sweep {sweep}: ") and "Traceback" not in proc.stderr
+    assert "1 diverged" in last and "2 invalid" in last and "1 ok" in last, last
+    statuses = {}
+    for job in sorted(p for p in sweep.iterdir() if p.is_dir()):
+        overrides = (job / ".hydra" / "overrides.yaml").read_text()
+        if (job / "metrics.json").exists():
+            statuses[overrides] = json.loads((job / "metrics.json").read_text())["status"]
+        else:
+            record = json.loads((job / "error.json").read_text())
+            assert "controller.k_v=0" in record["error"]
+            statuses[overrides] = record["status"]
+    assert sorted(statuses.values()) == ["diverged", "invalid", "invalid", "ok"]
+
+
+@pytest.mark.parametrize(
+    "records,code,words",
+    [
+        ({"0": "ok", "1": "ok"}, 0, ["2 ok"]),
+        ({"0": "ok", "1": "diverged", "2": "crashed"}, 3, ["1 crashed", "1 diverged", "1 ok"]),
+        ({"0": "invalid", "1": "failed"}, 2, ["1 failed", "1 invalid"]),
+        ({"0": "ok", "1": None}, 3, ["1 killed", "1 ok"]),
+    ],
+)
+def test_sweep_summary_counts_every_status(tmp_path, records, code, words):
+    from flockgp.io import sweep_summary, write_json
+
+    for job, status in records.items():
+        (tmp_path / job / ".hydra").mkdir(parents=True)
+        if status in ("ok", "diverged", "failed"):
+            write_json(tmp_path / job / "metrics.json", {"controller": "c", "status": status})
+        elif status is not None:
+            write_json(tmp_path / job / "error.json", {"status": status, "error": "x"})
+    line, got = sweep_summary(tmp_path)
+    assert got == code
+    for word in words:
+        assert word in line, line
+
+
+# ------------------------------------------------------------------ determinism
+def test_same_config_and_seed_give_identical_runs():
+    """Bit-identical trajectories and metrics (timings aside), with a batch and learning."""
+    from flockgp.run import compose, run_variants
+
+    overrides = ["graph=triangle", "sim.T=0.5", "sim.batch=3", "compare=[nominal]"]
+    overrides += ["gp.budget=10", "gp.iters=5", "gp.warm_iters=2"]
+    a, b = run_variants(compose(overrides)), run_variants(compose(overrides))
+    for name in ("learning", "nominal"):
+        for key in ("q", "v", "u", "f_pred", "f_std"):
+            x, y = getattr(a[name].result, key), getattr(b[name].result, key)
+            assert np.array_equal(x.numpy(), y.numpy()), (name, key)
+        drop = {"wall_time_s", "steps_per_s", "gp"}
+        ma = {k: v for k, v in a[name].metrics.items() if k not in drop}
+        mb = {k: v for k, v in b[name].metrics.items() if k not in drop}
+        assert ma == mb
+    ga, gb = dict(a["learning"].metrics["gp"]), dict(b["learning"].metrics["gp"])
+    ga.pop("fit_time_s"), gb.pop("fit_time_s")
+    assert ga == gb
+
+
+# ------------------------------------------------------------------ the corpus, through the CLI
+@pytest.fixture(scope="module")
+def corpus_runs(tmp_path_factory):
+    """Every case of tests/test_bad_inputs.py, run as a CLI process (two at a time)."""
+    from test_bad_inputs import CASES, _needs
+
+    root = tmp_path_factory.mktemp("corpus")
+
+    def go(i):
+        overrides, key = CASES[i].values
+        tmp = root / str(i)
+        tmp.mkdir()
+        args = ["sim.T=0.05", *_needs(list(overrides), key)]
+        return i, (run_in(tmp, *args, timeout=120), tmp, key)
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        return dict(pool.map(go, range(len(CASES))))
+
+
+@pytest.mark.slow
+def test_every_bad_input_is_one_line_exit_2_and_no_artifacts(corpus_runs):
+    failures = []
+    for i, ((proc, _), tmp, key) in sorted(corpus_runs.items()):
+        lines = proc.stderr.strip().splitlines()
+        ok = (
+            proc.returncode == 2
+            and len(lines) == 1
+            and lines[0].startswith(f"flockgp: error: {key}=")
+            and not list(tmp.rglob("metrics.json"))
+            and not list(tmp.rglob("trajectory.npz"))
+            and not list(tmp.rglob(".hydra"))
+        )
+        if not ok:
+            failures.append((i, key, proc.returncode, proc.stderr[-300:]))
+    assert not failures, failures[:5]
+
+
+@pytest.mark.slow
+def test_runs_are_identical_across_launchers(tmp_path):
+    """The same sweep under the basic and the joblib launcher: bit-identical trajectories."""
+    out = {}
+    for launcher in ("basic", "joblib"):
+        sweep = tmp_path / launcher
+        proc = cli(
+            tmp_path, "-m", f"hydra/launcher={launcher}", "graph=triangle", "seed=0,1",
+            "sim.T=0.3", "sim.batch=2", "gp.budget=8", "figures=false", f"hydra.sweep.dir={sweep}",
+        )  # fmt: skip
+        assert proc.returncode == 0, proc.stderr
+        out[launcher] = {job: load_npz(sweep / job / "trajectory.npz") for job in ("0", "1")}
+    for job in ("0", "1"):
+        for key in ("q", "v", "u", "f_pred", "f_std"):
+            assert np.array_equal(out["basic"][job][key], out["joblib"][job][key]), (job, key)
+    assert not np.array_equal(out["basic"]["0"]["q"], out["basic"]["1"]["q"])  # seeds differ

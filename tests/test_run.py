@@ -218,3 +218,9 @@ def test_thread_count_is_applied_and_recorded():
         assert runs["nominal"].metrics["threads"] == 2 == torch.get_num_threads()
     finally:
         torch.set_num_threads(before)
+
+
+def test_sampling_faster_than_the_step_is_said(caplog):
+    with caplog.at_level("WARNING", logger="flockgp"):
+        run_variants(compose(["graph=triangle", "sim.T=0.1", "gp.sample_every=1e-4"]))
+    assert "gp.sample_every=0.0001 is shorter than sim.dt=0.001" in caplog.text

@@ -18,6 +18,7 @@ and no switch happens again, so m(t) switches at most ``budget - 1`` times.
 from __future__ import annotations
 
 import math
+import os
 
 import torch
 from torch import Tensor
@@ -30,7 +31,7 @@ from flockgp.gp.fit import FitOptions, Optimizer
 from flockgp.gp.models import GPModel, ModelKind, make_model
 from flockgp.gp.posterior import CachedPosterior
 
-__all__ = ["GPLearner"]
+__all__ = ["GPLearner", "check_memory"]
 
 
 def _torch_dtype(dtype) -> torch.dtype:
@@ -38,6 +39,27 @@ def _torch_dtype(dtype) -> torch.dtype:
     if not isinstance(value, torch.dtype) or not value.is_floating_point:
         raise ParameterError("dtype", dtype, "must be a floating torch dtype like float64")
     return value
+
+
+def _available_bytes(device: torch.device) -> int:
+    if device.type == "cuda":
+        return torch.cuda.get_device_properties(device).total_memory
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def check_memory(kind, gps: int, budget: int, inducing: int, p: int, dtype, device) -> None:
+    """Refuse a budget whose GP matrices would not fit in the device's memory: the exact GP
+    factors m x m matrices, the sparse kinds m x M ones, a few at a time, for each GP."""
+    per_gp = budget * (budget if check_choice("model", kind, ModelKind) is ModelKind.exact
+                       else min(inducing, budget))  # fmt: skip
+    size = torch.finfo(dtype).bits // 8
+    need = size * gps * (4 * per_gp + budget * (p + 1))
+    have = _available_bytes(device)
+    if need > 0.8 * have:
+        raise ParameterError(
+            "budget", budget, f"{gps} GPs would need about {need / 2**30:.3g} GiB, more than the "
+            f"{have / 2**30:.3g} GiB here (lower the budget or the batch, or use sgpr / svgp)",
+        )  # fmt: skip
 
 
 class GPLearner:
@@ -103,6 +125,8 @@ class GPLearner:
         self.offline, self.seed = bool(offline), int(seed)
         self.dtype = dtype = _torch_dtype(dtype)
         self.device = device = torch.device(device or "cpu")
+        gps, p = self.n * self.batch * self.dim, self.input_dim
+        check_memory(model, gps, self.budget, check_count("inducing", inducing), p, dtype, device)
         self.model: GPModel = make_model(
             model,
             kernels.rbf if kernel is None else kernel,

@@ -390,3 +390,21 @@ def test_runs_are_identical_across_launchers(tmp_path):
         for key in ("q", "v", "u", "f_pred", "f_std"):
             assert np.array_equal(out["basic"][job][key], out["joblib"][job][key]), (job, key)
     assert not np.array_equal(out["basic"]["0"]["q"], out["basic"]["1"]["q"])  # seeds differ
+
+
+@pytest.mark.slow
+def test_a_crashing_job_is_recorded_and_the_sweep_goes_on(tmp_path):
+    """A prior that raises (int(q, v): TypeError) crashes job 1; job 0 and job 2 still run."""
+    sweep = tmp_path / "sweep"
+    crash = "{_target_:builtins.int,_partial_:true}"
+    proc = cli(
+        tmp_path, "-m", f"controller.prior=none,{crash},oracle", "controller=nominal",
+        "sim.T=0.2", "figures=false", f"hydra.sweep.dir={sweep}",
+    )  # fmt: skip
+    assert proc.returncode == 3, proc.stderr
+    assert proc.stderr.strip().splitlines()[-1].endswith("2 ok (crashed: jobs 1)")
+    record = json.loads((sweep / "1" / "error.json").read_text())
+    assert record["status"] == "crashed" and record["error"].startswith("TypeError")
+    assert "Traceback" in (sweep / "1" / "run.log").read_text()
+    for job in ("0", "2"):
+        assert json.loads((sweep / job / "metrics.json").read_text())["status"] == "ok"

@@ -40,9 +40,11 @@ from flockgp.simulate import SimConfig, simulate
 
 __all__ = [
     "ConfigError",
+    "SweepSummary",
     "build",
     "compose",
     "config_group",
+    "controller_node",
     "main",
     "make_controller",
     "run",
@@ -83,11 +85,11 @@ def config_group(group: str | None):
         raise
 
 
-def _build(node, group: str, **runtime):
+def _build(node, group: str, **kwargs):
     """Check ``node`` against its target's signature, then instantiate it, under ``group``."""
     with config_group(group):
         schema.check_node(OmegaConf.to_container(node, resolve=True))
-        return instantiate(node, **runtime)
+        return instantiate(node, **kwargs)
 
 
 def build(cfg: DictConfig):
@@ -126,7 +128,7 @@ def controller_node(cfg: DictConfig, variant: str | None = None) -> DictConfig:
 
 def make_controller(cfg: DictConfig, node: DictConfig, sim: SimConfig, graph, dist):
     """The controller of ``node`` for this run, with its learner built from the gp config."""
-    runtime = dict(graph=graph, disturbance=dist, batch=sim.batch, dtype=sim.torch_dtype,
+    completion = dict(graph=graph, disturbance=dist, batch=sim.batch, dtype=sim.torch_dtype,
                    device=sim.device)  # fmt: skip
     learner = None
     if node.get("learner") is not None:
@@ -139,7 +141,7 @@ def make_controller(cfg: DictConfig, node: DictConfig, sim: SimConfig, graph, di
     plain.learner = None
     make = _build(plain, "controller")
     with config_group("controller"):
-        return make(learner=learner, **runtime)
+        return make(learner=learner, **completion)
 
 
 def run_variants(cfg: DictConfig, progress: bool = False, out_dir=None) -> dict[str, io.VariantRun]:

@@ -44,10 +44,17 @@ def help_text() -> str:
         out += ["", f"{group} (default: {default}):"]
         for name in options:
             out.append(f"  {name:22s} {_doc((conf / group / f'{name}.yaml').read_text())}")
-        seen: dict[str, tuple[str, str]] = {}  # commented keys, the default option's first
+        seen: dict[str, str] = {}  # commented keys; values only where the default sets them
+        default_values = {}
+        if default in options:
+            text = (conf / group / f"{default}.yaml").read_text()
+            default_values = dict(re.findall(r"^(\w+):\s*([^#\n]*?)\s*(?:#.*)?$", text, re.M))
         for name in sorted(options, key=lambda o: o != default):
-            for k, v, c in _keys((conf / group / f"{name}.yaml").read_text()):
-                seen.setdefault(k, (v, c))
-        out += [f"    {group}.{k} = {v}: {c}" for k, (v, c) in seen.items()]
+            for k, _, c in _keys((conf / group / f"{name}.yaml").read_text()):
+                seen.setdefault(k, c)
+        out += [
+            f"    {group}.{k}" + (f" = {default_values[k]}" if default_values.get(k) else "")
+            + f": {c}" for k, c in seen.items()
+        ]  # fmt: skip
     out += ["", "Hydra's own options: python -m flockgp.run --hydra-help"]
     return "\n".join(out)

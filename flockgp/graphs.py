@@ -98,8 +98,9 @@ class Framework:
             )
         bad = unrealizable_triangle(self.edges.numpy(), self.distances.numpy())
         if bad is not None and self.shape is None:
+            sides = self.distances[_edge_ids(self.edges, bad)].tolist()
             tri = "-".join(str(a + 1) for a in bad)
-            raise ParameterError("distances", f"triangle {tri}", "breaks the triangle inequality")
+            raise ParameterError("distances", sides, f"agents {tri}: no triangle has these sides")
         if check_rank == "auto":
             check_rank = n * dim <= DENSE_RANK_MAX_DOF
             if not check_rank and not self.certified:
@@ -123,6 +124,12 @@ class Framework:
                     f"not infinitesimally rigid at {at}: rank R(z) = {r}, needed {need}",
                 )
         return self
+
+
+def _edge_ids(edges: torch.Tensor, agents) -> list[int]:
+    """The indices of the edges among ``agents``."""
+    ids = set(agents)
+    return [k for k, (i, j) in enumerate(edges.tolist()) if i in ids and j in ids]
 
 
 def _as_matrix(key: str, value, rows: int | None, cols: int | None) -> torch.Tensor:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import shutil
 import tempfile
 from dataclasses import dataclass
@@ -172,24 +173,27 @@ def write_artifacts(
     runs: dict[str, VariantRun],
     *,
     figures: bool = True,
-    title: str = "",
+    title: str | dict[str, str] = "",
     figure_format: FigureFormat = FigureFormat.png,
 ) -> Path:
     """Write a run: the first of ``runs`` (the main controller) to ``out``, the others to
     ``out/compare/<name>/``, the comparison figures (with more than one variant), and last
     ``out/metrics.json`` (the main metrics, with each variant's under ``compare``), so that a
-    run killed on the way leaves no metrics.json or a complete one."""
+    run killed on the way leaves no metrics.json or a complete one. ``title``: one for every
+    figure, or one per variant name and ``"compare"``."""
     out = Path(out)
     names = list(runs)
-    _write_variant(out, runs[names[0]], figures, title, figure_format)
+    titles = title if isinstance(title, dict) else dict.fromkeys([*names, "compare"], title)
+    _write_variant(out, runs[names[0]], figures, titles[names[0]], figure_format)
     for name in names[1:]:
-        _write_variant(out / "compare" / name, runs[name], figures, title, figure_format)
+        _write_variant(out / "compare" / name, runs[name], figures, titles[name], figure_format)
         write_json(out / "compare" / name / "metrics.json", runs[name].metrics)
     if figures and len(names) > 1:
         from flockgp import plots
 
         results = {name: r.result for name, r in runs.items()}
-        save_figures(out / "figures", plots.compare_figures(results, title), figure_format)
+        compare = plots.compare_figures(results, titles["compare"])
+        save_figures(out / "figures", compare, figure_format)
     return write_json(out / "metrics.json", combined_metrics(runs))
 
 
@@ -213,6 +217,8 @@ def remove_run_record(out: Path) -> None:
         for p in out.glob("*.log"):
             p.unlink()
         out.rmdir()  # only if empty
+        if re.fullmatch(r"\d{4}-\d{2}-\d{2}", out.parent.name):  # Hydra's date folder
+            out.parent.rmdir()  # only if empty
     except OSError:
         pass
 

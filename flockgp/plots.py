@@ -91,11 +91,16 @@ def trajectory_axes(ax, res, title: str | None = None, member: int = 0, limits=N
         handles.append(Line2D([], [], color="0.55", lw=1.4, ls="--", label="desired shape"))
     for axis, name in zip(("x", "y", "z")[:dim], AXES, strict=False):
         getattr(ax, f"set_{axis}label")(f"{name} (position)")
-    if limits is not None:
+    if limits is not None:  # shared by the panels of a comparison, at equal scale
         for axis, lim in zip(("x", "y", "z")[:dim], limits, strict=False):
             getattr(ax, f"set_{axis}lim")(*lim)
+        if dim == 2:
+            ax.set_aspect("equal", adjustable="box")
     elif dim == 2:
         ax.set_aspect("equal", adjustable="datalim")
+    if dim == 3:  # equal scale on the three axes: a regular shape looks regular
+        spans = [np.ptp(getattr(ax, f"get_{a}lim")()) for a in "xyz"]
+        ax.set_box_aspect(spans)
     if title:
         ax.set_title(title, fontsize=9)
     agent_handles = [] if many else ax.get_legend_handles_labels()[0]
@@ -115,7 +120,7 @@ def trajectories_figure(res, title: str = "", member: int = 0) -> Figure:
     """Paths, final formation and desired shape of one run (one batch member)."""
     fig = Figure(figsize=(6.5, 5.5), layout="constrained")
     ax = _traj_ax(fig, (1, 1, 1), res.q.shape[-1])
-    trajectory_axes(ax, res, f"{res.controller} {_member(res, member)}".strip(), member)
+    trajectory_axes(ax, res, _member(res, member).removeprefix("| ") or None, member)
     fig.suptitle(_wrap(title), fontsize=9)
     return fig
 

@@ -191,7 +191,10 @@ def run_config(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
     runs = run_variants(cfg, progress=bool(cfg.progress), out_dir=out_dir)
     if out_dir is not None:
         first = next(iter(runs.values()))
-        title = runtime.label(cfg, first.result.framework, first.metrics["disturbance"])
+        graph, dist = first.result.framework, first.metrics["disturbance"]
+        title = {name: runtime.label(cfg, graph, dist, run.controller.learner is not None)
+                 for name, run in runs.items()}  # fmt: skip
+        title["compare"] = runtime.label(cfg, graph, dist)
         fmt = cfg.get("figure_format", "png")
         io.write_artifacts(out_dir, runs, figures=bool(cfg.figures), title=title, figure_format=fmt)
     metrics = io.combined_metrics(runs)

@@ -73,16 +73,18 @@ def end_line(metrics: dict, out_dir) -> str:
     return f"done in {wall:.1f} s: " + " | ".join(parts) + where
 
 
-def label(cfg, graph, disturbance: str) -> str:
-    """What a run is, in one line: scenario, controllers, the GP setting, sizes and horizon."""
+def label(cfg, graph, disturbance: str, learns: bool | None = None) -> str:
+    """What a run is, in one line: scenario, controllers, the GP setting (where ``learns``;
+    None: where any variant learns), sizes and horizon."""
     ctrl = f"{cfg.controller.name}" + (f" vs {', '.join(cfg.compare)}" if cfg.compare else "")
     kernel = str(cfg.kernel._target_).rsplit(".", 1)[-1].rstrip("_")
     if "nu" in cfg.kernel:
         kernel += f" {cfg.kernel.nu}"
     gp = f"; {kernel} kernel, {cfg.gp.model} GP, budget {cfg.gp.budget}"
-    learns = cfg.controller.get("learner") is not None or "learning" in cfg.compare
+    if learns is None:
+        learns = cfg.controller.get("learner") is not None or "learning" in cfg.compare
     return (
-        f"{graph.name} / {disturbance}: {ctrl}{gp if learns else ''}; "
+        f"graph {graph.name}, disturbance {disturbance}: {ctrl}{gp if learns else ''}; "
         f"n = {graph.n}, d = {graph.dim}, B = {cfg.sim.batch}, T = {float(cfg.sim.T):g} s"
     )
 

@@ -217,6 +217,12 @@ class _Monitor:
             a = x.abs().max()
             if not bool(torch.isfinite(a)) or float(a) > self.sim.max_state:
                 self.status, self.stopped_at = "diverged", round(t, 9)
+                finite = bool(torch.isfinite(a))
+                self.error = (
+                    f"|q| or |v| > max_state={self.sim.max_state:g}"
+                    if finite
+                    else ("the state is not finite")
+                )
                 return True
         if self.bar is not None and k % self.bar_every == 0:
             self.bar.update(self.bar_every)

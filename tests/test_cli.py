@@ -246,12 +246,12 @@ def test_a_run_says_what_it_does_and_where(tmp_path):
     (run_dir,) = (tmp_path / "outputs").glob("*/*")
     assert run_dir.name.endswith("-triangle-learning"), run_dir.name
     lines = proc.stderr.strip().splitlines()
-    assert lines[0].startswith("flockgp: start: triangle / cohesion: learning")
+    assert lines[0].startswith("flockgp: start: graph triangle, disturbance cohesion: learning")
     assert "1 thread(s)" in lines[0] and str(run_dir) in lines[0]
     assert lines[-1].startswith("flockgp: done in ") and "|delta|" in lines[-1]
     assert str(run_dir) in lines[-1]
     log = (run_dir / "run.log").read_text()
-    assert "start: triangle / cohesion" in log and "done in " in log
+    assert "start: graph triangle, disturbance cohesion" in log and "done in " in log
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert metrics["threads"] == 1 and metrics["status"] == "ok"
     assert 0 <= metrics["force_error_relative"] < 1

@@ -266,7 +266,10 @@ def test_divergence_keeps_the_records_before_it(kw):
     sim = SimConfig(T=kw["T"], dt=kw["dt"], record_every=10, max_state=kw["max_state"])
     res = simulate(fw, ctrl, dist, sim, progress=False)
     assert res.status == "diverged" and res.diverged
-    assert res.error is None
+    bound = f"|q| or |v| > max_state={kw['max_state']:g}"
+    assert res.error in (bound, "the state is not finite"), res.error
+    if kw["max_state"] == 500.0:  # a slow excursion past a small bound, not a blow-up
+        assert res.error == bound
     assert res.diverged_at is not None and 0 < res.diverged_at < kw["T"]
     assert res.stopped_at == res.diverged_at
     t = res.t.numpy()

@@ -25,10 +25,13 @@ def _keys(text: str) -> list[tuple[str, str, str]]:
     return [m.groups() for m in map(_KEY.match, text.splitlines()) if m]
 
 
-def help_text() -> str:
+def help_text(defaults: dict | None = None) -> str:
+    """The help; ``defaults`` (the composed default config, unresolved) gives each key's
+    default value."""
+    defaults = defaults or {}
     conf = files("flockgp.conf")
     top = (conf / "config.yaml").read_text()
-    defaults = dict(re.findall(r"^\s+- (\w+): (\S+)", top, flags=re.M))
+    choices = dict(re.findall(r"^\s+- (\w+): (\S+)", top, flags=re.M))
     out = [
         "flockgp: rigidity-based flocking control with Gaussian processes.",
         "",
@@ -40,21 +43,18 @@ def help_text() -> str:
     out += [f"  {k} = {v}: {c}" for k, v, c in _keys(top)]
     for group in GROUPS:
         options = sorted(p.name[:-5] for p in (conf / group).iterdir() if p.name.endswith(".yaml"))
-        default = defaults.get(group, "")
+        default = choices.get(group, "")
         out += ["", f"{group} (default: {default}):"]
         for name in options:
             out.append(f"  {name:22s} {_doc((conf / group / f'{name}.yaml').read_text())}")
-        seen: dict[str, str] = {}  # commented keys; values only where the default sets them
-        default_values = {}
-        if default in options:
-            text = (conf / group / f"{default}.yaml").read_text()
-            default_values = dict(re.findall(r"^(\w+):\s*([^#\n]*?)\s*(?:#.*)?$", text, re.M))
+        seen: dict[str, str] = {}  # every commented key of the group's options
         for name in sorted(options, key=lambda o: o != default):
             for k, _, c in _keys((conf / group / f"{name}.yaml").read_text()):
                 seen.setdefault(k, c)
+        values = defaults.get(group) or {}
         out += [
-            f"    {group}.{k}" + (f" = {default_values[k]}" if default_values.get(k) else "")
-            + f": {c}" for k, c in seen.items()
-        ]  # fmt: skip
+            f"    {group}.{k}" + (f" = {values[k]}" if k in values else "") + f": {c}"
+            for k, c in seen.items()
+        ]
     out += ["", "Hydra's own options: python -m flockgp.run --hydra-help"]
     return "\n".join(out)

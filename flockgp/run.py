@@ -280,7 +280,7 @@ def main() -> None:
     if any(a in ("--help", "-h") for a in sys.argv[1:]):
         from flockgp.cli_help import help_text
 
-        print(help_text())
+        print(help_text(OmegaConf.to_container(compose(), resolve=False)))
         return
     _app()
 

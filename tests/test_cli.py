@@ -262,7 +262,7 @@ def test_help_lists_groups_options_and_keys(tmp_path):
     proc = cli(tmp_path, "--help", timeout=60)
     assert proc.returncode == 0, proc.stderr
     expected = ["graph (default: tetra)", "controller (default: learning)", "known", "svgp"]
-    expected += ["gp.budget = 200:", "controller.k_v = 1.0:", "sim.dt = 1.0e-3:", "threads = auto:"]
+    expected += ["gp.budget = 200:", "controller.k_v = 1.0:", "sim.dt = 0.001:", "threads = auto:"]
     for text in expected:
         assert text in proc.stdout, text
 

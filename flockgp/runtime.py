@@ -16,6 +16,7 @@ from flockgp.errors import ParameterError
 __all__ = [
     "AUTO_THREADS_MIN_STATES",
     "apply_threads",
+    "available_bytes",
     "check_recording",
     "end_line",
     "label",
@@ -89,6 +90,14 @@ def label(cfg, graph, disturbance: str, learns: bool | None = None) -> str:
     )
 
 
+def available_bytes(device=None) -> int:
+    """The memory of ``device``: the GPU's, or the machine's physical memory."""
+    device = torch.device(device or "cpu")
+    if device.type == "cuda":
+        return torch.cuda.get_device_properties(device).total_memory
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
 def check_recording(sim, n: int, variants: int) -> None:
     """Refuse a recording that would not fit in memory: 8 arrays of (records, B, n, d) per
     variant (q, v, u, f, f_pred, f_std and the integrator's states)."""
@@ -97,7 +106,7 @@ def check_recording(sim, n: int, variants: int) -> None:
     records = record_count(sim.steps, sim.record_every)
     size = torch.finfo(sim.torch_dtype).bits // 8
     need = 8 * size * records * sim.batch * n * 3 * variants
-    have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    have = available_bytes(sim.device)
     if need > 0.8 * have:
         raise ParameterError(
             "record_every", sim.record_every, f"{records} records of {sim.batch} x {n} agents "

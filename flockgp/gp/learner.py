@@ -18,7 +18,6 @@ and no switch happens again, so m(t) switches at most ``budget - 1`` times.
 from __future__ import annotations
 
 import math
-import os
 
 import torch
 from torch import Tensor
@@ -30,6 +29,7 @@ from flockgp.gp.features import Inputs, gp_inputs, input_dim
 from flockgp.gp.fit import FitOptions, Optimizer
 from flockgp.gp.models import GPModel, ModelKind, make_model
 from flockgp.gp.posterior import CachedPosterior
+from flockgp.runtime import available_bytes
 
 __all__ = ["GPLearner", "check_memory"]
 
@@ -41,12 +41,6 @@ def _torch_dtype(dtype) -> torch.dtype:
     return value
 
 
-def _available_bytes(device: torch.device) -> int:
-    if device.type == "cuda":
-        return torch.cuda.get_device_properties(device).total_memory
-    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-
-
 def check_memory(kind, gps: int, budget: int, inducing: int, p: int, dtype, device) -> None:
     """Refuse a budget whose GP matrices would not fit in the device's memory: the exact GP
     factors m x m matrices, the sparse kinds m x M ones, a few at a time, for each GP."""
@@ -54,7 +48,7 @@ def check_memory(kind, gps: int, budget: int, inducing: int, p: int, dtype, devi
                        else min(inducing, budget))  # fmt: skip
     size = torch.finfo(dtype).bits // 8
     need = size * gps * (4 * per_gp + budget * (p + 1))
-    have = _available_bytes(device)
+    have = available_bytes(device)
     if need > 0.8 * have:
         raise ParameterError(
             "budget", budget, f"{gps} GPs would need about {need / 2**30:.3g} GiB, more than the "

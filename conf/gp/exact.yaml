@@ -17,6 +17,8 @@ optimizer: adam      # adam | lbfgs
 iters: 100           # optimizer iterations of the first fit
 lr: 0.05
 warm_iters: 20       # iterations of later fits, warm-started from the last hyperparameters
+fit_members: null    # K: fit batch members 0..K-1 only, member b takes member b mod K's
+                     # hyperparameters (a fit's cost stops growing with sim.batch); null: each its own
 offline: false
 jitter: 1.0e-8
 seed: ${seed}

@@ -5,12 +5,13 @@ One GP per (agent, batch member, output), batched as (n, B, d) in the loop's lay
 """
 
 from flockgp.gp.data import OnlineDataset
+from flockgp.gp.exact import Exact
 from flockgp.gp.features import Inputs, gp_inputs, input_dim
 from flockgp.gp.fit import FitOptions, Optimizer, exact_mll, minimize
 from flockgp.gp.kernel_eval import FrozenKernel, freeze
 from flockgp.gp.kernels import make_kernel, matern, product, rbf, rq, sum_
 from flockgp.gp.learner import GPLearner
-from flockgp.gp.models import SGPR, SVGP, Exact, GPModel, ModelKind, make_model
+from flockgp.gp.models import GPModel, ModelKind, make_model
 from flockgp.gp.modules import (
     ExactGPModule,
     SGPRModule,
@@ -20,6 +21,7 @@ from flockgp.gp.modules import (
 )
 from flockgp.gp.normalize import Affine
 from flockgp.gp.posterior import CachedPosterior, GPCholeskyError, robust_cholesky
+from flockgp.gp.sparse import SGPR, SVGP
 
 __all__ = [
     "SGPR",

@@ -25,6 +25,9 @@ from flockgp.gp.normalize import Affine
 
 __all__ = ["FrozenKernel", "Scaled", "freeze"]
 
+#: Above this many GPs (n * B * d), k(x*, Z) is computed by p multiply-adds, not baddbmm.
+CHAIN_MIN_GPS = 64
+
 
 class FrozenKernel:
     """Base class: ``cross(x)`` = k(x, Z) of shape (*batch, d, M); ``diag(x)`` = k(x, x)."""
@@ -62,18 +65,31 @@ class _Stationary(FrozenKernel):
         self.ones_shape = zs.shape[:-2]
         self.out_shape = zs.shape[:-1]
         p, num = zs.shape[-1], zs.shape[-2]
-        # r2 = |zs|^2 - 2 zs.u + |u|^2 as one batched matrix product (|zs|^2 added by baddbmm):
-        # far fewer, smaller ops than forming the (M, p) differences.
+        # r2 = |zs|^2 - 2 zs.u + |u|^2, never forming the (M, p) differences. For a few GPs, one
+        # batched matrix product (|zs|^2 added by baddbmm); for many, baddbmm's per-matrix cost
+        # dominates (3.5x slower at 768 GPs x 100 points, p = 3) and p fused multiply-adds over
+        # the whole (GPs, M) block win.
         nb = self.ones_shape.numel()
-        self.zt = zs.mT.reshape(nb, p, num).contiguous()
-        self.zsq = zs.square().sum(-1).reshape(nb, 1, num).contiguous()
+        self.chain = nb > CHAIN_MIN_GPS
+        if self.chain:
+            self.zt = (-2.0 * zs).movedim(-1, 0).reshape(p, nb, num).contiguous()
+            self.zsq = zs.square().sum(-1).reshape(nb, num).contiguous()
+        else:
+            self.zt = zs.mT.reshape(nb, p, num).contiguous()
+            self.zsq = zs.square().sum(-1).reshape(nb, 1, num).contiguous()
 
     def _r2(self, x: Tensor) -> Tensor:
         if self.idx is not None:
             x = x[..., self.idx]
         u = torch.addcmul(self.neg_c, x.unsqueeze(-2), self.a)  # (*batch, d, p)
-        u3 = u.reshape(self.zt.shape[0], 1, u.shape[-1])
-        r2 = torch.baddbmm(self.zsq, u3, self.zt, alpha=-2.0)
+        if self.chain:
+            u2 = u.reshape(self.zsq.shape[0], u.shape[-1])
+            r2 = torch.addcmul(self.zsq, self.zt[0], u2[:, :1])
+            for j in range(1, u2.shape[-1]):  # over the p input columns, not over agents
+                r2.addcmul_(self.zt[j], u2[:, j : j + 1])
+        else:
+            u3 = u.reshape(self.zt.shape[0], 1, u.shape[-1])
+            r2 = torch.baddbmm(self.zsq, u3, self.zt, alpha=-2.0)
         r2 = r2.view(self.out_shape)
         # clamped above where the kernel is below 1e-300: exp() of inputs < -708 takes a slow
         # (subnormal) path, 5-15x slower, and far-away data points hit it on every stage

@@ -70,6 +70,9 @@ class GPLearner:
             update_every). refit_growth: refit the hyperparameters when the data grew by this
             factor (1: at every switch).
         optimizer, iters, lr, warm_iters: the fits (:class:`flockgp.gp.fit.FitOptions`).
+        fit_members: exact GPs only: fit the hyperparameters on batch members 0..K-1 and give
+            member b those of member b mod K (:class:`flockgp.gp.models.GPModel`); None: every
+            member its own fit.
         offline: :meth:`measure` and :meth:`maybe_switch` do nothing; call :meth:`fit_offline`.
         jitter: first relative jitter tried when a Cholesky fails. seed: noise and fit RNG.
         n, batch, dim: agents, batch members and space dimension. dtype, device: of the states.
@@ -91,6 +94,7 @@ class GPLearner:
         iters: int = 100,
         lr: float = 0.05,
         warm_iters: int | None = 20,
+        fit_members: int | None = None,
         offline: bool = False,
         jitter: float = 1e-8,
         seed: int = 0,
@@ -119,6 +123,10 @@ class GPLearner:
         self.offline, self.seed = bool(offline), int(seed)
         self.dtype = dtype = _torch_dtype(dtype)
         self.device = device = torch.device(device or "cpu")
+        if fit_members is not None:
+            fit_members = check_count("fit_members", fit_members)
+            if check_choice("model", model, ModelKind) is not ModelKind.exact:
+                raise ParameterError("fit_members", fit_members, "applies to the exact GP only")
         gps, p = self.n * self.batch * self.dim, self.input_dim
         check_memory(model, gps, self.budget, check_count("inducing", inducing), p, dtype, device)
         self.model: GPModel = make_model(
@@ -133,6 +141,7 @@ class GPLearner:
             seed=self.seed,
             dtype=dtype,
             device=device,
+            fit_members=fit_members,
         )
         self.data = OnlineDataset((self.n, self.batch), self.input_dim, dim, budget, dtype, device)
         self._gen = torch.Generator(device=device).manual_seed(self.seed)

@@ -1,12 +1,9 @@
-"""The three GP kinds on one base: each builds its gpytorch model and likelihood, fits its
+"""The base of the three GP kinds: each builds its gpytorch model and likelihood, fits its
 hyperparameters by its objective, and produces a :class:`CachedPosterior`.
 
-- :class:`Exact`: the exact GP of eq. (9), fitted by the exact marginal likelihood;
-- :class:`SGPR`: inducing points with Titsias' collapsed bound (gpytorch's prediction, with the
-  FITC-style diagonal correction Lambda = s^2 + diag(K_ff - Q_ff) when
-  ``gpytorch.settings.sgpr_diagonal_correction`` is on, the default);
-- :class:`SVGP`: a whitened variational GP fitted by the ELBO, with q(u) at its closed-form
-  optimum (:func:`flockgp.gp.modules.set_optimal_variational`).
+- :class:`flockgp.gp.exact.Exact`: the exact GP of eq. (9), fitted by the exact marginal
+  likelihood;
+- :class:`flockgp.gp.sparse.SGPR` and :class:`flockgp.gp.sparse.SVGP`: inducing-point GPs.
 
 One GP per (agent, batch member, output): the batch ``gp_shape`` is (n, B, d). Data are given
 raw and normalized here (inputs per agent and column, targets per agent and output).
@@ -20,31 +17,16 @@ from typing import ClassVar
 
 import gpytorch
 import torch
-from linear_operator import to_dense
 from linear_operator.utils.errors import NotPSDError
 from torch import Tensor
 
 from flockgp.errors import NumericalError, check_choice
-from flockgp.gp.fit import FitOptions, exact_mll, minimize
-from flockgp.gp.kernel_eval import freeze
+from flockgp.gp.fit import FitOptions, minimize
 from flockgp.gp.kernels import make_kernel
-from flockgp.gp.modules import (
-    ExactGPModule,
-    SGPRModule,
-    SVGPModule,
-    initial_inducing,
-    set_optimal_variational,
-)
 from flockgp.gp.normalize import Affine
-from flockgp.gp.posterior import CachedPosterior, robust_cholesky, triangular_inverse
+from flockgp.gp.posterior import CachedPosterior
 
-__all__ = ["SGPR", "SVGP", "Exact", "GPModel", "ModelKind", "make_model"]
-
-#: Exact GPs with at most this many points per GP use the direct Cholesky objective
-#: :func:`flockgp.gp.fit.exact_mll` (gpytorch's value, without its lazy-tensor overhead);
-#: beyond, gpytorch's ExactMarginalLogLikelihood (which itself switches to CG/Lanczos above
-#: its ``max_cholesky_size``, 800).
-DIRECT_MLL_MAX_M = 2000
+__all__ = ["GPModel", "ModelKind", "make_model"]
 
 
 class ModelKind(str, Enum):
@@ -63,17 +45,32 @@ class GPModel:
         noise_std: the measurement noise std, the likelihood's starting point.
         fit: optimizer settings. inducing: M (sparse kinds). jitter: first relative jitter
         tried when a Cholesky fails. seed: of the fits' RNG.
+        fit_members: K; fit the hyperparameters of batch members 0..K-1 only (each its own,
+        exactly as without K) and give member b those of member b mod K. None: every member
+        its own fit. The members of a batch are scenarios of one flock, with the same unknown
+        forces, so a fit's cost need not grow with the batch.
     """
 
     kind: ClassVar[ModelKind]
+    #: the kinds, filled as their modules (:mod:`flockgp.gp.exact`, :mod:`flockgp.gp.sparse`,
+    #: both imported by :mod:`flockgp.gp`) define them
+    kinds: ClassVar[dict[ModelKind, type[GPModel]]] = {}
     #: whether every data switch refits (the sparse kinds' inducing points move with the data)
     refit_every_switch: ClassVar[bool] = False
 
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        GPModel.kinds[cls.kind] = cls
+
     def __init__(
         self, kernel, *, gp_shape, input_dim, noise_std, fit: FitOptions, inducing=50,
-        jitter=1e-8, seed=0, dtype=torch.float64, device=None,
+        jitter=1e-8, seed=0, dtype=torch.float64, device=None, fit_members=None,
     ):  # fmt: skip
         z = dict(dtype=dtype, device=device)
+        self._args = dict(kernel=kernel, input_dim=input_dim, noise_std=noise_std, fit=fit,
+                          inducing=inducing, jitter=jitter, seed=seed, **z)  # fmt: skip
+        self.fit_members = fit_members if fit_members and fit_members < gp_shape[1] else None
+        self._members: GPModel | None = None
         self.gp_shape, self.input_dim = torch.Size(gp_shape), int(input_dim)
         self.kernel = make_kernel(kernel, self.gp_shape, self.input_dim).to(**z)
         self.likelihood = gpytorch.likelihoods.GaussianLikelihood(batch_shape=self.gp_shape).to(**z)
@@ -135,11 +132,31 @@ class GPModel:
                 rel = (self.noise_std / self.y_norm.scale).square().clamp(1e-3, 0.5)
                 self.likelihood.noise = rel.unsqueeze(-1)
             self.set_data(tx, ty)
-            if hyper:
+            if hyper and self.fit_members:
+                self._fit_shared(X, Y)
+            elif hyper:
                 opts = self.fit_options
                 self._fit(tx, ty, opts.iters if first else opts.warm_iters)
             with torch.no_grad():
                 self.posterior = self.cache(tx, ty)
+
+    def _fit_shared(self, X: Tensor, Y: Tensor) -> None:
+        """Fit members 0..K-1 (a model of batch (n, K, d) on their data, with its own warm
+        starts); member b takes the kernel and noise hyperparameters of member b mod K, in its
+        own normalized units."""
+        k = self.fit_members
+        if self._members is None:
+            shape = (self.gp_shape[0], k, *self.gp_shape[2:])
+            self._members = type(self)(gp_shape=shape, **self._args)
+        sub = self._members
+        sub.condition(X[:, :k], Y[:, :k], hyper=True)
+        which = torch.arange(self.gp_shape[1], device=self.device) % k
+        with torch.no_grad():
+            for mine, theirs in ((self.kernel, sub.kernel), (self.likelihood, sub.likelihood)):
+                for a, b in zip(mine.parameters(), theirs.parameters(), strict=True):
+                    a.copy_(b[:, which])
+        self.fit_times.append(sub.fit_times[-1])
+        self.fit_at.append(X.shape[-2])
 
     def _fit(self, tx: Tensor, ty: Tensor, iters: int) -> None:
         self.module.train()
@@ -185,108 +202,6 @@ class GPModel:
         return out
 
 
-class Exact(GPModel):
-    kind = ModelKind.exact
-
-    def set_data(self, tx, ty):
-        if self.module is None:
-            self.module = ExactGPModule(tx, ty, self.likelihood, self.kernel)
-        else:
-            self.module.set_train_data(tx, ty, strict=False)
-
-    def loss(self, tx, ty):
-        if ty.shape[-1] <= DIRECT_MLL_MAX_M and not any(True for _ in self.module.named_priors()):
-            return -exact_mll(self.kernel, self.likelihood, tx, ty).sum()
-        mll = gpytorch.mlls.ExactMarginalLogLikelihood(self.likelihood, self.module)
-        return -mll(self.module(tx), ty).sum()
-
-    def cache(self, tx, ty):
-        kxx = to_dense(self.kernel(tx, tx))
-        eye = torch.eye(kxx.shape[-1], dtype=kxx.dtype, device=kxx.device)
-        chol = robust_cholesky(kxx + self.likelihood.noise.unsqueeze(-1) * eye, jitter=self.jitter)
-        w = torch.cholesky_solve(ty.unsqueeze(-1), chol).squeeze(-1)
-        return CachedPosterior(freeze(self.kernel, self.x_norm, tx), w, self.y_norm, chol)
-
-
-class SGPR(GPModel):
-    kind = ModelKind.sgpr
-    refit_every_switch = True
-
-    def set_data(self, tx, ty):
-        z = initial_inducing(tx, self.inducing)
-        self.module = SGPRModule(tx, ty, self.likelihood, self.kernel, z)
-
-    def loss(self, tx, ty):
-        mll = gpytorch.mlls.ExactMarginalLogLikelihood(self.likelihood, self.module)
-        return -mll(self.module(tx), ty).sum()
-
-    def inducing_points(self):
-        return self.module.covar_module.inducing_points if self.module is not None else None
-
-    def cache(self, tx, ty):
-        """K_uu = L L^T, A = L^-1 K_uf, P = I + A Lambda^-1 A^T = C C^T:
-        w = L^-T P^-1 A Lambda^-1 y, F = L, posterior root C^-1 L^-1."""
-        z = self.module.covar_module.inducing_points.detach()
-        chol = robust_cholesky(to_dense(self.kernel(z, z)), what="K_uu", jitter=self.jitter)
-        linv = triangular_inverse(chol)
-        a = linv @ to_dense(self.kernel(z, tx))  # (*, M, m): Q_ff = A^T A
-        lam = self.likelihood.noise.expand(*ty.shape).clone()
-        if gpytorch.settings.sgpr_diagonal_correction.on():
-            kff = to_dense(self.kernel(tx, tx, diag=True))
-            lam = lam + (kff - a.square().sum(-2)).clamp_min(0.0)
-        a_l = a / lam.unsqueeze(-2)
-        eye = torch.eye(a.shape[-2], dtype=a.dtype, device=a.device)
-        c = robust_cholesky(eye + a_l @ a.mT, what="I + A Lambda^-1 A^T", jitter=self.jitter)
-        w = linv.mT @ torch.cholesky_solve(a_l @ ty.unsqueeze(-1), c)
-        root = torch.linalg.solve_triangular(c, linv, upper=False)
-        frozen = freeze(self.kernel, self.x_norm, z)
-        return CachedPosterior(frozen, w.squeeze(-1), self.y_norm, chol, root)
-
-
-class SVGP(GPModel):
-    kind = ModelKind.svgp
-    refit_every_switch = True
-
-    def set_data(self, tx, ty):
-        self.module = SVGPModule(initial_inducing(tx, self.inducing), self.kernel)
-        set_optimal_variational(self.module, self.likelihood, tx, ty)
-
-    def trainable(self):
-        q = {id(p) for p in self.module.variational_strategy._variational_distribution.parameters()}
-        return [p for p in super().trainable() if id(p) not in q]
-
-    def loss(self, tx, ty):
-        set_optimal_variational(self.module, self.likelihood, tx, ty)
-        elbo = gpytorch.mlls.VariationalELBO(self.likelihood, self.module, num_data=ty.shape[-1])
-        return -elbo(self.module(tx), ty).sum()
-
-    def _fit(self, tx, ty, iters):
-        super()._fit(tx, ty, iters)
-        set_optimal_variational(self.module, self.likelihood, tx, ty)
-
-    def inducing_points(self):
-        return self.module.variational_strategy.inducing_points if self.module else None
-
-    def cache(self, tx, ty):
-        """K_uu + jitter I = L L^T, q(v) = N(m, S_L S_L^T): w = L^-T m, F = L, posterior root
-        S_L^T L^-1 (gpytorch's whitened VariationalStrategy in eval mode)."""
-        strat = self.module.variational_strategy
-        z = strat.inducing_points.detach()
-        jit = float(strat.jitter_val)
-        kuu = to_dense(self.kernel(z, z))
-        eye = torch.eye(kuu.shape[-1], dtype=kuu.dtype, device=kuu.device)
-        chol = robust_cholesky(kuu + jit * eye, what="K_uu + jitter I", jitter=self.jitter)
-        linv = triangular_inverse(chol)
-        dist = strat._variational_distribution
-        w = (linv.mT @ dist.variational_mean.detach().unsqueeze(-1)).squeeze(-1)
-        root = dist.chol_variational_covar.detach().tril().mT @ linv
-        frozen = freeze(self.kernel, self.x_norm, z)
-        return CachedPosterior(frozen, w, self.y_norm, chol, root, diag_jitter=jit)
-
-
-KINDS: dict[ModelKind, type[GPModel]] = {cls.kind: cls for cls in (Exact, SGPR, SVGP)}
-
-
 def make_model(kind, kernel, **kwargs) -> GPModel:
     """The GP model of ``kind`` ("exact", "sgpr", "svgp"); kwargs as for :class:`GPModel`."""
-    return KINDS[check_choice("model", kind, ModelKind)](kernel, **kwargs)
+    return GPModel.kinds[check_choice("model", kind, ModelKind)](kernel, **kwargs)

@@ -25,7 +25,13 @@ from flockgp.errors import NumericalError
 from flockgp.gp.kernel_eval import FrozenKernel, Scaled, freeze
 from flockgp.gp.normalize import Affine
 
-__all__ = ["CachedPosterior", "GPCholeskyError", "robust_cholesky", "triangular_inverse"]
+__all__ = [
+    "CachedPosterior",
+    "GPCholeskyError",
+    "extend_cholesky",
+    "robust_cholesky",
+    "triangular_inverse",
+]
 
 
 def _which_gp(index: tuple[int, ...]) -> str:
@@ -77,6 +83,23 @@ def robust_cholesky(
         if j >= max_jitter * (1 - 1e-9):
             raise GPCholeskyError(what, tuple(int(i) for i in torch.nonzero(bad)[0]), j)
         j = min(j * 10.0, max_jitter)
+
+
+def extend_cholesky(factor: Tensor, cross: Tensor, corner: Tensor) -> Tensor | None:
+    """The lower Cholesky factor of [[A, K], [K^T, C]] from L = chol(A) (*, m, m), the cross
+    block K (*, m, k) and the corner C (*, k, k): [[L, 0], [B^T, chol(C - B^T B)]] with
+    B = L^-1 K, in O(m^2 k) instead of O((m + k)^3). None where C - B^T B is not positive
+    definite in floating point (then factor afresh, with jitter)."""
+    b = torch.linalg.solve_triangular(factor, cross, upper=False)
+    c, info = torch.linalg.cholesky_ex(corner - b.mT @ b)
+    if bool((info > 0).any()) or not bool(torch.isfinite(c).all()):
+        return None
+    m, k = factor.shape[-1], corner.shape[-1]
+    out = factor.new_zeros(*factor.shape[:-2], m + k, m + k)
+    out[..., :m, :m] = factor
+    out[..., m:, :m] = b.mT
+    out[..., m:, m:] = c
+    return out
 
 
 def triangular_inverse(lower: Tensor) -> Tensor:

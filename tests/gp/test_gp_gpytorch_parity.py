@@ -6,7 +6,7 @@ import gpytorch
 import pytest
 import torch
 
-from flockgp.gp import GPLearner, kernels
+from flockgp.gp import GPLearner, kernel_eval, kernels
 
 from .gp_cases import KERNELS, cache, gp_kind, perturb_hyperparameters, set_data
 
@@ -54,12 +54,17 @@ def _gpytorch_prediction(module, x_norm, y_norm, xt, shape):
     return mean * y_norm.scale + y_norm.loc, var.sqrt() * y_norm.scale
 
 
+@pytest.mark.parametrize("chain", [False, True], ids=["baddbmm", "multiply-adds"])
 @pytest.mark.parametrize("name", list(KERNELS))
 @pytest.mark.parametrize("kind", ["exact", "sgpr", "svgp"])
-def test_cached_equals_gpytorch_eval(kind, name, data, gen):
+def test_cached_equals_gpytorch_eval(kind, name, chain, data, gen, monkeypatch):
+    """Both ways of computing the squared distances (few GPs, many GPs) equal gpytorch."""
+    monkeypatch.setattr(kernel_eval, "CHAIN_MIN_GPS", -1 if chain else 10**9)
     gpm, tx, ty = _kind(kind, name, data, gen)
     post = cache(gpm, tx, ty)
     assert post.kernel.fast == (name != "periodic")
+    leaves = getattr(post.unscaled, "children", [post.unscaled])
+    assert [getattr(k, "chain", chain) for k in leaves] == [chain] * len(leaves)
     ref_mean, ref_std = _gpytorch_prediction(
         gpm.module, gpm.x_norm, gpm.y_norm, data["Xt"], data["shape"]
     )

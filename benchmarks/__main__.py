@@ -1,0 +1,87 @@
+"""Run every benchmark and write ``results.json`` and ``results.md``.
+
+    python -m benchmarks [--size tiny|quick|full] [--only core,gp,...] [--out benchmarks]
+                         [--threads 1]
+
+Each module's ``run(size)`` returns rows (:class:`benchmarks.common.Row`); a module whose
+optional extra is missing (``pip install -e ".[bench]"``) or that fails is recorded with its
+error, and the others still run; the exit status is then 1. The README's Performance section
+reproduces ``results.md`` of a ``--size full`` run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import inspect
+import json
+import os
+import sys
+import time
+import traceback
+from datetime import datetime, timezone
+from pathlib import Path
+
+import torch
+
+from benchmarks.common import SIZES, machine, markdown
+
+#: in the order they run; each is benchmarks/<name>.py
+MODULES = ("core", "fused", "gp", "sklearn_peer", "ode_peers", "vmas_peer", "learning",
+           "graph_build", "float32", "scaling")  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.split("\n")[0])
+    ap.add_argument("--size", choices=SIZES, default="quick")
+    ap.add_argument("--only", default=None, help="comma-separated modules: " + ",".join(MODULES))
+    ap.add_argument("--out", default=str(Path(__file__).parent), help="output directory")
+    ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
+    args = ap.parse_args(argv)
+    names = MODULES if args.only is None else tuple(args.only.split(","))
+    unknown = [n for n in names if n not in MODULES]
+    if unknown:
+        ap.error(f"--only={args.only}: unknown module(s) {', '.join(unknown)}")
+    os.environ["OMP_NUM_THREADS"] = str(args.threads)  # for the subprocesses
+    torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    started = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    report = {"machine": machine(), "size": args.size, "started": started, "modules": {}}
+    rows = []
+    for name in names:
+        t0 = time.perf_counter()
+        entry: dict = {}
+        print(f"benchmarks: {name} ...", file=sys.stderr, flush=True)
+        try:
+            mod = importlib.import_module(f"benchmarks.{name}")
+            kwargs = {"out_dir": out} if "out_dir" in inspect.signature(mod.run).parameters else {}
+            got = mod.run(args.size, **kwargs)
+            rows += got
+            entry["rows"] = [r.as_dict() for r in got]
+        except ImportError as exc:
+            entry["error"] = f"{exc} (install the extra: pip install -e '.[bench]')"
+        except Exception as exc:  # a failing benchmark is reported, and the others still run
+            entry["error"] = f"{type(exc).__name__}: {exc}"
+            entry["traceback"] = traceback.format_exc()
+        entry["seconds"] = round(time.perf_counter() - t0, 2)
+        report["modules"][name] = entry
+        status = entry.get("error", f"{len(entry.get('rows', []))} rows")
+        print(f"benchmarks: {name}: {status} ({entry['seconds']:.0f} s)", file=sys.stderr)
+    failed = {n: e["error"] for n, e in report["modules"].items() if "error" in e}
+    (out / "results.json").write_text(json.dumps(report, indent=1) + "\n")
+    m = report["machine"]
+    head = (f"Measured {started} on {m['cpu']} ({m['cores']} cores), Python {m['python']}, "
+            f"torch {m['torch']}, {args.threads} thread(s), float64 unless stated; "
+            f"`python -m benchmarks --size {args.size}`.\n\n")  # fmt: skip
+    notes = "".join(f"- {r.benchmark}, {r.case}: {r.notes}\n" for r in rows if r.notes)
+    errors = "".join(f"- {n}: {e}\n" for n, e in failed.items())
+    text = head + markdown(rows) + ("\n" + notes if notes else "")
+    text += ("\nNot measured:\n" + errors) if errors else ""
+    (out / "results.md").write_text(text)
+    print(text)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,72 @@
+"""The benchmark runner and the benchmarks written for it, at their tiny size: each runs and
+returns well-formed rows (benchmarks are not timed tests: no speed is asserted here)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from benchmarks import __main__ as runner
+from benchmarks import core, gp, learning, scaling
+from benchmarks.common import Row, fmt, markdown
+
+
+def check_rows(rows: list[Row], benchmark: str) -> None:
+    assert rows and all(isinstance(r, Row) for r in rows)
+    for r in rows:
+        assert r.benchmark == benchmark and r.case and r.metric
+        assert math.isfinite(r.flockgp) and r.flockgp > 0, r
+        if r.peer is not None:
+            assert math.isfinite(r.peer_value) and r.peer_value > 0, r
+            want = r.flockgp / r.peer_value if r.higher_is_better else r.peer_value / r.flockgp
+            assert r.ratio == pytest.approx(want)
+        else:
+            assert r.ratio is None
+        assert (r.met is None) == (r.target is None), r
+        json.dumps(r.as_dict())  # plain data
+
+
+@pytest.mark.parametrize("module", [core, gp, learning, scaling], ids=lambda m: m.__name__)
+def test_benchmark_runs_tiny_and_returns_rows(module, tmp_path):
+    kwargs = {"out_dir": tmp_path} if module is scaling else {}
+    check_rows(module.run("tiny", **kwargs), module.__name__.split(".")[-1])
+    if module is scaling:
+        assert (tmp_path / "scaling.png").stat().st_size > 10_000
+
+
+def test_runner_writes_results_and_records_a_failure(tmp_path, monkeypatch, capsys):
+    def broken(size):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(core, "run", broken)
+    monkeypatch.setattr(gp, "run", lambda size: [Row("gp", size, "s", 2.0, False)])
+    rc = runner.main(["--size", "tiny", "--only", "core,gp", "--out", str(tmp_path)])
+    assert rc == 1
+    report = json.loads((tmp_path / "results.json").read_text())
+    assert report["size"] == "tiny" and report["machine"]["threads"] == 1
+    assert "boom" in report["modules"]["core"]["error"]
+    assert report["modules"]["gp"]["rows"] and "error" not in report["modules"]["gp"]
+    md = (tmp_path / "results.md").read_text()
+    assert "| gp |" in md and "core: RuntimeError: boom" in md
+
+
+def test_runner_refuses_an_unknown_module(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        runner.main(["--only", "nope", "--out", str(tmp_path)])
+    assert exc.value.code == 2 and "nope" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("value", "text"),
+    [(None, ""), (0.0, "0"), (5800.4, "5800"), (3.2e6, "3.2e6"), (12.34, "12.3"), (2e-4, "2e-4")],
+)
+def test_fmt(value, text):
+    assert fmt(value) == text
+
+
+def test_markdown_ratio_and_target_columns():
+    rows = [Row("x", "fast", "s", 1.0, False, "peer", 4.0, "< 2 s", True)]
+    line = markdown(rows).splitlines()[-1]
+    assert line == "| x | fast | 1 s | peer: 4 | 4x | < 2 s | yes |"

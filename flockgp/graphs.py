@@ -8,29 +8,28 @@ rigidity algebra is in :mod:`flockgp.rigidity`.
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from flockgp.errors import ParameterError, check_count, check_nonnegative, check_positive
 from flockgp.rigidity import (
-    DENSE_RANK_MAX_DOF,
     edge_list,
     incidence,
     is_connected,
     laplacian,
+    rank_shortfall,
+    rank_test,
     relative_positions,
     required_rank,
-    rigidity_rank,
     unrealizable_triangle,
 )
 
 __all__ = ["MAX_AGENTS", "Framework", "framework", "henneberg"]
 
-#: the largest Henneberg graph built (its growth is a Python loop, ~3 ms per agent)
+#: the largest Henneberg graph built (one thread: 5-8 s to grow, 1-3 s for its rank test)
 MAX_AGENTS = 100_000
 
 
@@ -52,7 +51,6 @@ class Framework:
     v0: torch.Tensor
     shape: torch.Tensor | None = None
     name: str = "custom"
-    certified: bool = field(default=False, repr=False)
 
     @property
     def n(self) -> int:
@@ -75,7 +73,8 @@ class Framework:
     def validate(self, check_rank: bool | str = "auto") -> Framework:
         """Check Assumption 1: connected, minimally and infinitesimally rigid.
 
-        Raises ParameterError naming the parameter and value at fault.
+        ``check_rank`` picks the test of rank R(z) = |E| (:func:`flockgp.rigidity.rank_test`:
+        "auto", dense or sparse by size). Raises ParameterError naming the parameter at fault.
         """
         n, dim = self.n, self.dim
         ok = (self.distances > 0) & torch.isfinite(self.distances)
@@ -84,7 +83,8 @@ class Framework:
             raise ParameterError(
                 "distances", bad[:3], "desired distances must be positive and finite"
             )
-        if not is_connected(self.edges.numpy(), n):
+        edges = self.edges.numpy()
+        if not is_connected(edges, n):
             raise ParameterError(
                 "edges", self.edges.tolist(), f"graph on {n} agents is not connected"
             )
@@ -96,32 +96,23 @@ class Framework:
                 f"not minimally rigid: {n} agents in {dim}D need exactly {need} edges "
                 f"(|E| = {'2n-3' if dim == 2 else '3n-6'})",
             )
-        bad = unrealizable_triangle(self.edges.numpy(), self.distances.numpy())
-        if bad is not None and self.shape is None:
+        bad = unrealizable_triangle(edges, self.distances.numpy()) if self.shape is None else None
+        if bad is not None:
             sides = self.distances[_edge_ids(self.edges, bad)].tolist()
             tri = "-".join(str(a + 1) for a in bad)
             raise ParameterError("distances", sides, f"agents {tri}: no triangle has these sides")
-        if check_rank == "auto":
-            check_rank = n * dim <= DENSE_RANK_MAX_DOF
-            if not check_rank and not self.certified:
-                warnings.warn(
-                    f"graph: {n * dim} degrees of freedom, infinitesimal rigidity not checked "
-                    "(pass check_rank=True to force the dense test)",
-                    stacklevel=2,
-                )
-        if check_rank:
-            if self.shape is not None:
-                where, at = self.shape, "the target shape"
-            else:
-                # Only distances are known: test generic rigidity at a random configuration.
+        test = rank_test(check_rank, n * dim)
+        if test is not None:
+            where, at = self.shape, "the target shape"
+            if self.shape is None:  # only distances: test generic rigidity at a random q
                 gen = torch.Generator().manual_seed(0)
                 where, at = torch.randn(n, dim, generator=gen, dtype=torch.float64), "a generic q"
-            r = rigidity_rank(where, self.edges)
-            if r != need:
+            rank = rank_shortfall(where, self.edges, test)
+            if rank is not None:
                 raise ParameterError(
                     "shape" if self.shape is not None else "edges",
-                    f"rank R = {r}",
-                    f"not infinitesimally rigid at {at}: rank R(z) = {r}, needed {need}",
+                    f"rank R {rank}",
+                    f"not infinitesimally rigid at {at}: rank R(z) {rank}, needed {need}",
                 )
         return self
 
@@ -194,21 +185,69 @@ def framework(
     return fw.validate(check_rank)
 
 
-def _apexes(P: np.ndarray, rng, jitter: float) -> np.ndarray:
-    """The two points that complete the base P (an edge in 2D, a triangle in 3D) into an
-    equilateral triangle / regular tetrahedron, jittered by N(0, jitter^2)."""
-    dim = P.shape[1]
-    c = P.mean(0)
-    if dim == 2:
-        t = P[1] - P[0]
-        nrm = np.array([-t[1], t[0]]) / np.linalg.norm(t)
-        h = np.sqrt(3.0) / 2.0 * np.linalg.norm(t)
+def _apexes(P: np.ndarray) -> np.ndarray:
+    """The two points that complete each base P (..., d, d), its rows an edge in 2D or a
+    triangle in 3D, into an equilateral triangle / regular tetrahedron: (..., 2, d)."""
+    c, u = P.mean(-2), P[..., 1, :] - P[..., 0, :]
+    if P.shape[-1] == 2:
+        h = np.sqrt(3.0) / 2.0 * np.stack([-u[..., 1], u[..., 0]], -1)
     else:
-        nrm = np.cross(P[1] - P[0], P[2] - P[0])
-        nrm /= np.linalg.norm(nrm)
-        side = np.mean([np.linalg.norm(P[i] - P[j]) for i, j in ((0, 1), (0, 2), (1, 2))])
-        h = np.sqrt(2.0 / 3.0) * side
-    return np.stack([c + h * nrm, c - h * nrm]) + rng.normal(0, jitter, (2, dim))
+        v = P[..., 2, :] - P[..., 0, :]
+        nrm = np.cross(u, v)
+        side = sum(np.linalg.norm(x, axis=-1, keepdims=True) for x in (u, v, v - u)) / 3.0
+        h = np.sqrt(2.0 / 3.0) * side * nrm / np.linalg.norm(nrm, axis=-1, keepdims=True)
+    return np.stack([c + h, c - h], -2)
+
+
+def _grow(n: int, dim: int, rng, scale: float, jitter: float, candidates: int):
+    """Positions (n, d) and edges (dn - d(d+1)/2, 2) of the growth described in henneberg."""
+    from scipy.spatial import cKDTree  # scipy comes with gpytorch (see flockgp.rigidity)
+
+    r, nb, ne = 0.6 * scale, 1 + dim * (n - dim), dim * (dim - 1) // 2
+    pos = np.empty((n, dim))
+    pos[:dim] = (np.array([[0, 0, 0], [1, 0, 0], [0.5, np.sqrt(3) / 2, 0]]) * scale)[:dim, :dim]
+    edges = np.empty((required_rank(n, dim), 2), dtype=np.int64)
+    edges[:ne] = [(0, 1), (0, 2), (1, 2)][:ne]
+    bases = np.empty((nb, dim), dtype=np.int64)  # every base, in the order the vertices made them
+    apex = np.empty((2 * nb, dim))  # apex 2i + s of base i: its side s = 0 or 1, unjittered
+    near = np.full(2 * nb, np.inf)  # distance from an apex to its nearest agent, if < r, when seen
+    bases[0], apex[:2], nb = range(dim), _apexes(pos[:dim]), 1
+    faces = np.array([[0], [1]] if dim == 2 else [[0, 1], [0, 2], [1, 2]])  # kept by new bases
+    k, total, stalls = dim, pos[:dim].sum(0), 0
+    while k < n:
+        slots = min(n - k, max(1, k // 8))  # the vertices tried at once
+        tree = cKDTree(pos[:k], balanced_tree=False)
+        c = (2 * rng.integers(nb, size=(slots, candidates, 1)) + [0, 1]).reshape(slots, -1)
+        eps = rng.normal(0.0, jitter * scale, (*c.shape, dim))
+        # the candidate apex + eps is blocked if an agent is within near + |eps| < r of it, and
+        # free if none is within r + |eps| of the apex; the others are looked up themselves
+        e = np.linalg.norm(eps, axis=-1)
+        s, j = np.nonzero(near[c] + e >= r)
+        a, e = c[s, j], e[s, j]
+        da = tree.query(apex[a], distance_upper_bound=r + e.max(initial=0.0))[0]
+        near[a] = np.where(da < r, da, np.inf)
+        free, ask = da >= r + e, (da >= r - e) & (da < r + e)
+        p = apex[a] + eps[s, j]
+        free[ask] = np.isinf(tree.query(p[ask], distance_upper_bound=r)[0])
+        s, a, p = s[free], a[free], p[free]
+        dc = ((p - total / k) ** 2).sum(1)  # to the centroid
+        o = np.lexsort((dc, s))
+        o = o[np.diff(s[o], prepend=-1) != 0]  # each slot's free candidate nearest it
+        o = o[np.argsort(dc[o])]  # and these winners, best first
+        keep = np.ones(len(o), dtype=bool)  # unless within r of a better one of this round's
+        keep[cKDTree(p[o]).query_pairs(r, output_type="ndarray").max(1, initial=-1)] = False
+        w, base, m = p[o[keep]], bases[a[o[keep]] // 2], int(keep.sum())
+        stalls = stalls + 1 if m == 0 else 0
+        if stalls > 200:  # pragma: no cover - a patch always has a free side
+            raise RuntimeError("henneberg: could not place a vertex")
+        new = np.arange(k, k + m)
+        pos[new], total = w, total + w.sum(0)
+        edges[ne : ne + dim * m] = np.stack([base, new[:, None].repeat(dim, 1)], -1).reshape(-1, 2)
+        made = np.concatenate([base[:, faces], new[:, None, None].repeat(dim, 1)], -1)
+        bases[nb : nb + dim * m] = made.reshape(-1, dim)
+        apex[2 * nb : 2 * (nb + dim * m)] = _apexes(pos[made]).reshape(-1, dim)
+        k, nb, ne = k + m, nb + dim * m, ne + dim * m
+    return pos, edges
 
 
 def henneberg(
@@ -228,12 +267,13 @@ def henneberg(
     Starts from an edge (2D) or a triangle (3D) of side ``scale``. Each new vertex is joined to
     the ``dim`` vertices of a base, an existing edge (2D) or triangle (3D), and placed near the
     apex that makes it an equilateral triangle (regular tetrahedron), jittered by
-    ``jitter * scale`` so that the shape is generic. Of ``candidates`` random bases, the apex
-    nearest the centroid that keeps 0.6 * scale from every agent wins, so the flock grows as a
-    compact, well-conditioned patch rather than a floppy chain. Each addition keeps
-    |E| = dn - d(d+1)/2 and, since the apex is off the base's line (plane), infinitesimal
-    rigidity: the construction's certificate (the dense rank test still runs where
-    d*n <= DENSE_RANK_MAX_DOF).
+    N(0, (jitter * scale)^2) so that the shape is generic. Of ``candidates`` random bases, the
+    apex nearest the centroid that keeps 0.6 * scale from every agent wins, so the flock grows
+    as a compact, well-conditioned patch rather than a floppy chain. Vertices are added in
+    rounds, vectorized: with k agents placed, about k/8 new ones (one while k < 16) each draw
+    their bases, and a winner within 0.6 * scale of a better one of the same round waits for
+    the next. Each addition keeps |E| = dn - d(d+1)/2, and infinitesimal rigidity since the
+    apex is off the base's line (plane); ``check_rank`` then tests it (Framework.validate).
 
     Initial state: positions are the shape perturbed by ``spread * scale`` (Gaussian) and
     velocities are Gaussian with standard deviation ``speed``.
@@ -249,51 +289,11 @@ def henneberg(
     if isinstance(seed, bool) or not isinstance(seed, int):
         raise ParameterError("seed", seed, "must be an integer")
     rng = np.random.default_rng(seed)
-    pos = np.empty((n, dim))
-    base = dim  # 2 vertices + 1 edge in 2D, a triangle in 3D
-    start = np.array([[0, 0, 0], [1, 0, 0], [0.5, np.sqrt(3) / 2, 0]]) * scale
-    pos[:base] = start[:base, :dim]
-    edges = [(i, j) for i in range(base) for j in range(i + 1, base)]
-    bases = [tuple(range(base))]
-    grid: dict[tuple, list[int]] = {}  # spatial hash of cell size `scale` for the spacing test
-
-    def cell(p):
-        return tuple(np.floor(p / scale).astype(int))
-
-    for i in range(base):
-        grid.setdefault(cell(pos[i]), []).append(i)
-    offsets = np.array(np.meshgrid(*[[-1, 0, 1]] * dim)).reshape(dim, -1).T
-    centroid_sum = pos[:base].sum(0)
-    for k in range(base, n):
-        centroid = centroid_sum / k
-        best, best_d = None, np.inf
-        tries = 0
-        while best is None:
-            tries += 1
-            if tries > 200:  # pragma: no cover - a patch always has a free side
-                raise RuntimeError("henneberg: could not place a vertex")
-            for b in (bases[j] for j in rng.integers(len(bases), size=candidates)):
-                for p in _apexes(pos[list(b)], rng, jitter * scale):
-                    c0 = np.array(cell(p))
-                    near = [j for o in offsets for j in grid.get(tuple(c0 + o), ())]
-                    if near and np.min(((pos[near] - p) ** 2).sum(1)) < (0.6 * scale) ** 2:
-                        continue
-                    dc = ((p - centroid) ** 2).sum()
-                    if dc < best_d:
-                        best, best_d = (b, p), dc
-        b, p = best
-        pos[k] = p
-        centroid_sum += p
-        grid.setdefault(cell(p), []).append(k)
-        edges.extend((int(j), k) for j in b)
-        if dim == 2:
-            bases.extend([(b[0], k), (b[1], k)])
-        else:
-            bases.extend([(b[0], b[1], k), (b[0], b[2], k), (b[1], b[2], k)])
+    pos, e = _grow(n, dim, rng, scale, jitter, candidates)
     shape = torch.from_numpy(pos - pos.mean(0))
-    e = torch.tensor(edges, dtype=torch.long)
+    e = torch.from_numpy(e)
     dist = torch.linalg.vector_norm(relative_positions(shape, e), dim=-1)
     q0 = shape + torch.from_numpy(rng.normal(0, spread * scale, (n, dim)))
     v0 = torch.from_numpy(rng.normal(0, speed, (n, dim)))
-    fw = Framework(e, dist, q0, v0, shape, name=name or f"henneberg{dim}d-{n}", certified=True)
+    fw = Framework(e, dist, q0, v0, shape, name=name or f"henneberg{dim}d-{n}")
     return fw.validate(check_rank)

@@ -4,10 +4,14 @@ An edge k is an ordered pair (i, j) of 0-based agent indices with tail i and hea
 incidence matrix B (n x |E|) has b_ik = +1 and b_jk = -1, and the relative position is
 z_k = q_i - q_j = ((B (x) I_d)^T q)_k. States are (..., n, d) and edge quantities (..., E, d)
 (batch-major, see :mod:`flockgp.layout`). Dense matrices here are for checks and tests; the
-simulation loop never forms them.
+simulation loop never forms them. Large frameworks are checked by a sparse rank test,
+:func:`rigidity_full_rank`, on scipy.sparse (scipy comes with gpytorch, a core dependency: its
+package metadata requires scipy, so ``import scipy`` works wherever flockgp is installed).
 """
 
 from __future__ import annotations
+
+from itertools import combinations
 
 import numpy as np
 import torch
@@ -20,16 +24,21 @@ __all__ = [
     "incidence",
     "is_connected",
     "laplacian",
+    "rank_shortfall",
+    "rank_test",
     "relative_positions",
     "required_rank",
+    "rigidity_full_rank",
+    "rigidity_margin",
     "rigidity_matrix",
+    "rigidity_matrix_sparse",
     "rigidity_rank",
     "squared_distance_error",
+    "trivial_motions",
     "unrealizable_triangle",
 ]
 
-#: Above this many degrees of freedom d*n the dense rank test is skipped by default
-#: (an SVD of a 3n x 3n matrix); Henneberg graphs carry a construction certificate instead.
+#: Above this many degrees of freedom d*n the rank test is the sparse one, not a dense SVD.
 DENSE_RANK_MAX_DOF = 1500
 
 
@@ -99,19 +108,108 @@ def rigidity_rank(q: torch.Tensor, edges: torch.Tensor) -> int:
     return int(torch.linalg.matrix_rank(R).item())
 
 
+def rigidity_matrix_sparse(q, edges):
+    """R(z) of eq. (1) as a scipy.sparse CSR matrix, |E| x n*d with 2d nonzeros a row."""
+    from scipy import sparse
+
+    q, e = np.asarray(q, dtype=np.float64), np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    (n, d), E = q.shape, len(e)
+    z = q[e[:, 0]] - q[e[:, 1]]
+    cols = (d * e)[:, :, None] + np.arange(d)  # (E, 2, d): the tail's, then the head's coordinates
+    rows = np.repeat(np.arange(E), 2 * d)
+    vals = np.stack([z, -z], 1).ravel()
+    return sparse.csr_matrix((vals, (rows, cols.ravel())), shape=(E, n * d))
+
+
+def trivial_motions(q) -> np.ndarray:
+    """(n*d, d(d+1)/2) unit columns: the translations and the rotations about the centroid of
+    q (n, d), infinitesimal motions of every framework on q, so in the null space of R(z)."""
+    q = np.asarray(q, dtype=np.float64)
+    n, d = q.shape
+    c = q - q.mean(0)
+    cols = [np.zeros((n, d)) for _ in range(d * (d + 1) // 2)]
+    for a in range(d):
+        cols[a][:, a] = 1.0
+    for w, (a, b) in zip(cols[d:], combinations(range(d), 2), strict=True):
+        w[:, a], w[:, b] = -c[:, b], c[:, a]
+    T = np.stack([w.ravel() for w in cols], 1)
+    return T / np.maximum(np.linalg.norm(T, axis=0), np.finfo(np.float64).tiny)
+
+
+def rigidity_margin(q, edges) -> float:
+    """sigma_min(M) / |M|_2 of M = [R(z); P] (an estimate; 0 if M is exactly singular), where
+    |E| = dn - d(d+1)/2 and M is square: M is nonsingular iff rank R(z) = |E|.
+
+    P pins d(d+1)/2 coordinates, picked by a pivoted QR of the trivial motions T so that T's
+    rows there form a nonsingular block, at the rms edge length. If rank R = |E|, M x = 0 makes
+    x = T c trivial and P x = 0 then gives c = 0; if rank R < |E|, rank M < dn. sigma_min comes
+    from Lanczos on (M^T M)^-1 through a sparse LU of M (SuperLU): its floor is eps |M|, as in a
+    dense SVD (R R^T would square the condition number). |M|_2 <= sqrt(|M|_1 |M|_inf) is used.
+    """
+    from scipy import linalg, sparse
+    from scipy.sparse import linalg as sla
+
+    q = np.asarray(q, dtype=np.float64)
+    R, T = rigidity_matrix_sparse(q, edges), trivial_motions(q)
+    (E, dof), D = R.shape, T.shape[1]
+    if E + D != dof:
+        raise ValueError(f"{E} edges: the sparse rank test needs |E| = dn - d(d+1)/2 = {dof - D}")
+    pins = linalg.qr(T.T, mode="r", pivoting=True)[1][:D]
+    pin = np.sqrt(R.multiply(R).sum() / E)  # rms edge length
+    P = sparse.csr_matrix((np.full(D, pin), (np.arange(D), pins)), shape=(D, dof))
+    M = sparse.vstack([R, P], format="csc")
+    try:
+        lu = sla.splu(M)
+    except RuntimeError:  # "Factor is exactly singular"
+        return 0.0
+    inv = sla.LinearOperator(M.shape, lambda x: lu.solve(lu.solve(x, trans="T")), dtype=float)
+    v0 = np.random.default_rng(0).normal(size=dof)  # the largest eigenvalue, 1 / sigma_min^2
+    mu = sla.eigsh(inv, 1, which="LA", ncv=min(8, dof), tol=1e-3, v0=v0)[0][0]
+    bound = np.sqrt(abs(M).sum(0).max() * abs(M).sum(1).max())
+    return float(1.0 / np.sqrt(mu) / bound) if np.isfinite(mu) and mu > 0 else 0.0
+
+
+def rigidity_full_rank(q, edges, rtol: float | None = None) -> bool:
+    """The rank test that scales (sparse, ~0.2 s at n = 10000 in 3D): whether R(z) at q has
+    full row rank |E| = dn - d(d+1)/2, i.e. the framework is minimally and infinitesimally
+    rigid (Assumption 1). True when :func:`rigidity_margin` exceeds ``rtol``, by default
+    dn * eps, the relative tolerance of :func:`rigidity_rank` (torch.linalg.matrix_rank).
+
+    The two sides are far apart: a singular M gives a margin of ~1e-17 (or 0), while the
+    Henneberg shapes give ~1e-2 at n = 10, ~5e-6 at n = 10^4 and ~1e-7 at n = 10^5."""
+    q = np.asarray(q, dtype=np.float64)
+    rtol = q.size * np.finfo(np.float64).eps if rtol is None else rtol
+    return rigidity_margin(q, edges) > rtol
+
+
+def rank_test(check_rank: bool | str | None, dof: int) -> str | None:
+    """The rank test ``check_rank`` asks for at d*n = dof: "dense", "sparse" or None (False).
+
+    "auto" or True: dense (an SVD) where dof <= DENSE_RANK_MAX_DOF, sparse beyond."""
+    if check_rank in ("auto", True):
+        return "dense" if dof <= DENSE_RANK_MAX_DOF else "sparse"
+    if check_rank in ("dense", "sparse", False, None):
+        return check_rank or None
+    raise ParameterError("check_rank", check_rank, 'must be "auto", "dense", "sparse" or false')
+
+
+def rank_shortfall(q: torch.Tensor, edges: torch.Tensor, test: str) -> str | None:
+    """None if R(z) at q (n, d) has rank required_rank(n, d) by the ``test`` ("dense":
+    :func:`rigidity_rank`; "sparse": :func:`rigidity_full_rank`), else "= r" or "< needed"."""
+    need = required_rank(*q.shape)
+    if test == "dense":
+        r = rigidity_rank(q, edges)
+        return None if r == need else f"= {r}"
+    return None if rigidity_full_rank(q.cpu().numpy(), edges.cpu().numpy()) else f"< {need}"
+
+
 def is_connected(edges: np.ndarray, n: int) -> bool:
-    """Whether the undirected graph on n vertices is connected (union-find)."""
-    parent = list(range(n))
+    """Whether the undirected graph on n vertices is connected (scipy.sparse.csgraph)."""
+    from scipy.sparse import coo_matrix, csgraph
 
-    def find(a: int) -> int:
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
-    for i, j in np.asarray(edges).reshape(-1, 2):
-        parent[find(int(i))] = find(int(j))
-    return len({find(i) for i in range(n)}) == 1
+    e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    adj = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    return csgraph.connected_components(adj, directed=False, return_labels=False) == 1
 
 
 def edge_list(edges, n: int) -> np.ndarray:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import pytest
 import torch
@@ -11,20 +9,27 @@ from _helpers import BUILTIN_GRAPHS, builtin_graph, graph_values
 from _reference import incidence_np, laplacian_np, rigidity_np
 from pyrigi import Framework as RFramework
 from pyrigi import Graph as RGraph
+from scipy.spatial.distance import pdist
 
 from flockgp.control import EdgeOperator
 from flockgp.errors import ParameterError
 from flockgp.graphs import framework, henneberg
 from flockgp.rigidity import (
+    DENSE_RANK_MAX_DOF,
     distance_map,
     incidence,
     is_connected,
     laplacian,
+    rank_test,
     relative_positions,
     required_rank,
+    rigidity_full_rank,
+    rigidity_margin,
     rigidity_matrix,
+    rigidity_matrix_sparse,
     rigidity_rank,
     squared_distance_error,
+    trivial_motions,
 )
 
 RFramework.silence_numerical_coord_warns = True
@@ -385,12 +390,139 @@ def test_zero_length_edge_in_shape_is_rejected():
     _expect_error("distances", distances=None, shape=[[0.0, 0.0], [0.0, 0.0], [1.0, 1.0]])
 
 
-def test_large_framework_without_certificate_warns(single_thread):
-    """Above the dense-test size, an uncertified framework warns that rank was not checked."""
-    fw = henneberg(760, 2, seed=0, check_rank=False)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        framework(
-            q0=fw.q0.tolist(), edges=fw.edges.tolist(), distances=fw.distances.tolist(), dim=2
-        )
-    assert any("not checked" in str(w.message) for w in caught)
+# ------------------------------------------------------------------ the sparse rank test
+def _on_base(fw):
+    """The shape with its last agent moved onto its base's line (2D) or plane (3D)."""
+    q, base = fw.shape.numpy().copy(), fw.edges.numpy()[-fw.dim :, 0]
+    q[-1] = q[base].mean(0) + 0.3 * (q[base[0]] - q[base[1]])
+    return q
+
+
+def _swap_edge(fw):
+    """The edges with one of the last agent's removed (it hinges) and a redundant one added
+    among the others, which span a Henneberg graph of their own: same |E|, rank |E| - 1."""
+    n, edges = fw.n, fw.edges.numpy()
+    have = {tuple(sorted(e)) for e in edges.tolist()}
+    extra = next((i, j) for i in range(n - 1) for j in range(i + 1, n - 1) if (i, j) not in have)
+    return np.vstack([edges[:-1], extra])
+
+
+def rank_case(label: str):
+    """(q, edges, rigid) for the rank tests: rigid frameworks, then flexible or degenerate ones."""
+    kind, _, rest = label.partition(":")
+    if kind in BUILTIN_GRAPHS:
+        fw = builtin_graph(kind)
+        return fw.shape.numpy(), fw.edges.numpy(), True
+    if kind == "collinear-triangle":
+        return np.array([[0.0, 0.0], [100.0, 0.0], [200.0, 0.0]]), np.array(TRIANGLE), False
+    if kind == "planar-k4":
+        return np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]]), np.array(K4), False
+    dim, n = int(kind[2]), int(kind.split("-")[1])
+    fw = henneberg(n, dim, seed=n)
+    if rest == "generic":  # a random configuration: generic, so rigid too
+        return np.random.default_rng(n).normal(0.0, 100.0, (n, dim)), fw.edges.numpy(), True
+    if rest == "on-base":
+        return _on_base(fw), fw.edges.numpy(), False
+    if rest == "swap":
+        return fw.shape.numpy(), _swap_edge(fw), False
+    return fw.shape.numpy(), fw.edges.numpy(), True
+
+
+TRIANGLE = [[0, 1], [1, 2], [0, 2]]
+K4 = [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]]
+RANK_CASES = (
+    ["triangle", "six", "tetra", "hb2d-3", "hb2d-7", "hb2d-40", "hb3d-4", "hb3d-9", "hb3d-30"]
+    + ["hb2d-25:generic", "hb3d-20:generic"]
+    + ["collinear-triangle", "planar-k4", "hb2d-12:on-base", "hb2d-40:on-base"]
+    + ["hb3d-9:on-base", "hb3d-30:on-base", "hb2d-6:swap", "hb2d-40:swap", "hb3d-8:swap"]
+    + ["hb3d-30:swap"]
+)
+
+
+@pytest.mark.parametrize("label", RANK_CASES)
+def test_sparse_rank_test_agrees_with_dense_and_pyrigi(label, single_thread):
+    """rigidity_full_rank = (torch.linalg.matrix_rank of R(z) = |E|) = PyRigi's numerical
+    infinitesimal rigidity, on rigid frameworks and on flexible or degenerate ones."""
+    q, edges, rigid = rank_case(label)
+    n, d = q.shape
+    assert len(edges) == required_rank(n, d)  # every case has the minimally rigid count
+    dense = rigidity_rank(torch.from_numpy(q), torch.from_numpy(edges)) == len(edges)
+    _, F = _pyrigi(edges, q)
+    assert rigidity_full_rank(q, edges) == dense == F.is_inf_rigid(numerical=True) == rigid
+    # and by a wide margin either way: ~1e-17 when singular, not near the tolerance
+    margin = rigidity_margin(q, edges)
+    assert margin > 1e-8 if rigid else margin < 1e-14
+
+
+@pytest.mark.parametrize("label", ["hb2d-30", "hb3d-20", "hb2d-25:generic", "hb3d-9:on-base"])
+def test_sparse_rigidity_matrix_and_trivial_motions(label):
+    """The sparse R(z) equals the dense one, and the trivial motions are in its null space."""
+    q, edges, _ = rank_case(label)
+    R = rigidity_matrix_sparse(q, edges)
+    dense = rigidity_matrix(torch.from_numpy(q), torch.from_numpy(edges)).numpy()
+    np.testing.assert_array_equal(R.toarray(), dense)
+    T = trivial_motions(q)
+    assert T.shape == (q.size, q.shape[1] * (q.shape[1] + 1) // 2)
+    np.testing.assert_allclose(np.linalg.norm(T, axis=0), 1.0)
+    assert np.linalg.matrix_rank(T) == T.shape[1]
+    np.testing.assert_allclose(R @ T, 0.0, atol=1e-9 * np.abs(dense).max())
+
+
+def test_sparse_rank_test_needs_the_minimally_rigid_count():
+    q, edges, _ = rank_case("hb2d-7")
+    with pytest.raises(ValueError, match="needs"):
+        rigidity_margin(q, edges[:-1])
+
+
+@pytest.mark.parametrize(
+    "check_rank,dof,want",
+    [
+        ("auto", DENSE_RANK_MAX_DOF, "dense"),
+        ("auto", DENSE_RANK_MAX_DOF + 1, "sparse"),
+        (True, 10, "dense"),
+        (True, 30_000, "sparse"),
+        ("dense", 30_000, "dense"),
+        ("sparse", 10, "sparse"),
+        (False, 10, None),
+        (None, 30_000, None),
+    ],
+)
+def test_rank_test_choice(check_rank, dof, want):
+    assert rank_test(check_rank, dof) == want
+
+
+def test_bad_check_rank_is_named():
+    with pytest.raises(ParameterError) as info:
+        henneberg(5, 2, check_rank="maybe")
+    assert info.value.param == "check_rank"
+
+
+HB_LARGE = [(n, d) for d in (2, 3) for n in (d + 1, 12, 200, 800, 3000)]
+
+
+@pytest.mark.parametrize("n,dim", HB_LARGE, ids=[f"{d}d-n{n}" for n, d in HB_LARGE])
+def test_henneberg_spacing_connectivity_and_sparse_rank(n, dim, single_thread):
+    """Any size: |E| = dn - d(d+1)/2, connected, agents 0.6 * scale apart at the target shape,
+    and full row rank of R(z) by the sparse test (which "auto" runs beyond the dense size)."""
+    scale = 300.0
+    fw = henneberg(n, dim, seed=n + dim, scale=scale)
+    edges, shape = fw.edges.numpy(), fw.shape.numpy()
+    assert fw.num_edges == dim * n - dim * (dim + 1) // 2
+    assert len({tuple(sorted(e)) for e in edges.tolist()}) == fw.num_edges
+    assert is_connected(edges, n)
+    assert pdist(shape).min() >= 0.6 * scale * (1 - 1e-12)
+    assert rigidity_full_rank(shape, edges)
+    assert rank_test("auto", n * dim) == ("sparse" if n * dim > DENSE_RANK_MAX_DOF else "dense")
+
+
+def test_large_framework_is_checked_by_the_sparse_test(single_thread):
+    """Above the dense-test size, framework() runs the sparse test: it passes at the target
+    shape and at a generic q, and names the shape where the target shape is degenerate."""
+    fw = henneberg(800, 2, seed=0, check_rank=False)
+    assert 800 * 2 > DENSE_RANK_MAX_DOF
+    lists = {"q0": fw.q0.tolist(), "edges": fw.edges.tolist(), "dim": 2}
+    assert framework(**lists, shape=fw.shape.tolist()).num_edges == 1597
+    assert framework(**lists, distances=fw.distances.tolist()).shape is None
+    with pytest.raises(ParameterError) as info:
+        framework(**lists, shape=_on_base(fw).tolist())
+    assert info.value.param == "shape" and "rank R(z) < 1597" in info.value.why

@@ -1,0 +1,65 @@
+"""benchmarks/sklearn_peer.py: rows well formed at size "tiny"; at fixed hyperparameters
+flockgp's exact-GP means equal scikit-learn's to 1e-8 relative."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("sklearn")
+
+from benchmarks import sklearn_peer as sp  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def rows():
+    return sp.run("tiny")
+
+
+def _finite_positive(x) -> bool:
+    return x is not None and math.isfinite(x) and x > 0
+
+
+def test_rows_well_formed(rows):
+    assert [r.metric for r in rows] == ["us/call", "ms", "s"]
+    for row in rows:
+        assert row.benchmark == "sklearn_peer"
+        assert "scikit-learn" in row.peer and row.target and row.notes
+        assert _finite_positive(row.flockgp) and _finite_positive(row.peer_value)
+        assert _finite_positive(row.ratio) and isinstance(row.met, bool)
+        assert not row.higher_is_better
+
+
+def test_fixed_hyperparameter_predictions_equal(rows):
+    for row in rows[:2]:
+        assert row.extra["max_rel_diff"] <= sp.AGREE
+        assert "WhiteKernel" in row.extra["kernel_map"]
+
+
+def test_fit_row_reports_both_rmse(rows):
+    x = rows[2].extra
+    for key in ("rmse_flockgp", "rmse_sklearn"):
+        assert _finite_positive(x[key])
+    assert math.isfinite(x["log_ml_flockgp"]) and math.isfinite(x["log_ml_sklearn"])
+    assert "RMSE" in rows[2].notes
+
+
+def test_kernel_mapping_on_other_data():
+    """Another data set and hyperparameters: sklearn's ConstantKernel * RBF + WhiteKernel,
+    fixed at flockgp's values, predicts what flockgp's cached posterior does."""
+    data = sp.make_data(25, 15, seed=3)
+    learner = sp.flockgp_learner(25, iters=5)
+    learner.fit_offline(data["X"], data["Y"])
+    xn, yn, tn = sp.normalized(learner, data)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        gps = sp.sklearn_fit(xn, yn, sp.flockgp_hypers(learner), fixed=True)
+    theirs = sp.sklearn_predict(gps, tn, learner)
+    ours = sp.flockgp_predict(learner, data["states"]).numpy()
+    assert theirs.shape == ours.shape == tuple(data["f_test"].shape)
+    assert np.abs(theirs - ours).max() <= 1e-8 * np.abs(ours).max()
+    assert ours.dtype == np.float64 and data["X"].dtype == torch.float64

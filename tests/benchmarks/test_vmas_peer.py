@@ -1,0 +1,40 @@
+"""benchmarks/vmas_peer.py: rows well formed at size "tiny", and a clear row, not a crash,
+where VMAS cannot be imported."""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import pytest
+
+from benchmarks import vmas_peer as vp
+
+
+def _vmas() -> bool:
+    try:
+        import vmas  # noqa: F401
+    except Exception:
+        return False
+    return True
+
+
+@pytest.mark.skipif(not _vmas(), reason="vmas not installed")
+def test_rows_well_formed():
+    rows = vp.run("tiny")
+    assert [r.case for r in rows] == ["flocking n=4, B=1", "flocking n=4, B=1024"]
+    for row in rows:
+        assert row.benchmark == "vmas_peer" and row.metric == "agent-steps/s"
+        assert "vmas" in row.peer
+        for value in (row.flockgp, row.peer_value, row.ratio):
+            assert value is not None and math.isfinite(value) and value > 0
+        assert "physics" in row.notes and "context" in row.notes
+        assert row.extra["vmas_policy_agents"] == 4
+
+
+def test_without_vmas_a_row_says_so(monkeypatch):
+    monkeypatch.setitem(sys.modules, "vmas", None)  # import vmas -> ImportError
+    rows = vp.run("tiny")
+    assert len(rows) == 1
+    assert rows[0].peer == "vmas" and "could not be run" in rows[0].notes
+    assert math.isnan(rows[0].flockgp) and rows[0].ratio is None

@@ -73,6 +73,33 @@ def minimize(
     return time.perf_counter() - start
 
 
+class _GaussianLogLik(torch.autograd.Function):
+    """log N(y; 0, A) / m for a batch of SPD matrices A (*, m, m) and targets y (*, m), with
+    the analytic gradient dA = (alpha alpha^T - A^-1) / (2m), alpha = A^-1 y (the gradient
+    of Rasmussen and Williams, eq. 5.9): one Cholesky inverse instead of autograd through the
+    factorization, about 3x fewer operations in the backward pass."""
+
+    @staticmethod
+    def forward(ctx, a: Tensor, y: Tensor) -> Tensor:
+        m = y.shape[-1]
+        chol = torch.linalg.cholesky(a)
+        alpha = torch.cholesky_solve(y.unsqueeze(-1), chol)
+        quad = (y.unsqueeze(-1) * alpha).sum((-2, -1))
+        logdet = 2.0 * torch.diagonal(chol, dim1=-2, dim2=-1).log().sum(-1)
+        ctx.save_for_backward(chol, alpha)
+        return -0.5 * (quad + logdet + m * math.log(2 * math.pi)) / m
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        chol, alpha = ctx.saved_tensors
+        g = grad[..., None, None] / chol.shape[-1]
+        da = None
+        if ctx.needs_input_grad[0]:
+            da = (alpha @ alpha.mT - torch.cholesky_inverse(chol)).mul_(0.5 * g)
+        dy = -(alpha * g).squeeze(-1) if ctx.needs_input_grad[1] else None
+        return da, dy
+
+
 def exact_mll(covar_module, likelihood, train_x: Tensor, train_y: Tensor) -> Tensor:
     """log p(y | X, theta) / m of a batch of zero-mean exact GPs: the value of gpytorch's
     ``ExactMarginalLogLikelihood`` (without priors), computed with one batched Cholesky.
@@ -85,8 +112,4 @@ def exact_mll(covar_module, likelihood, train_x: Tensor, train_y: Tensor) -> Ten
     K = to_dense(covar_module.forward(train_x, train_x))
     noise = likelihood.noise.unsqueeze(-1)  # (..., 1, 1)
     eye = torch.eye(m, dtype=K.dtype, device=K.device)
-    L = torch.linalg.cholesky(K + noise * eye)
-    alpha = torch.cholesky_solve(train_y.unsqueeze(-1), L).squeeze(-1)
-    quad = (train_y * alpha).sum(-1)
-    logdet = 2.0 * torch.diagonal(L, dim1=-2, dim2=-1).log().sum(-1)
-    return -0.5 * (quad + logdet + m * math.log(2 * math.pi)) / m
+    return _GaussianLogLik.apply(K + noise * eye, train_y)

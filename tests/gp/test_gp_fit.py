@@ -153,3 +153,21 @@ def test_direct_exact_mll_equals_gpytorch(kernel_name):
     g_ours = torch.autograd.grad(ours.sum(), params)
     for a, b in zip(g_ours, g_ref, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-8, atol=1e-10)
+
+
+@pytest.mark.parametrize("m", [1, 4, 9])
+def test_gaussian_log_likelihood_gradient_equals_finite_differences(m):
+    """The analytic backward of the exact objective against torch's numerical Jacobian."""
+    from flockgp.gp.fit import _GaussianLogLik
+
+    g = torch.Generator().manual_seed(m)
+    b = torch.randn(2, 3, m, m, generator=g, dtype=DT)
+    a = (b @ b.mT + m * torch.eye(m, dtype=DT)).requires_grad_(True)
+    y = torch.randn(2, 3, m, generator=g, dtype=DT, requires_grad=True)
+
+    def f(a, y):  # symmetric in a, as the kernel matrices it is used on
+        return _GaussianLogLik.apply(0.5 * (a + a.mT), y)
+
+    assert torch.autograd.gradcheck(f, (a, y), eps=1e-6, atol=1e-7)
+    direct = torch.distributions.MultivariateNormal(torch.zeros(m, dtype=DT), a.detach())
+    torch.testing.assert_close(f(a, y).detach(), direct.log_prob(y.detach()) / m)

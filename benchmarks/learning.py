@@ -75,9 +75,13 @@ def _batch(B: int, T: float, budget: int, fit_members, steps: int) -> list[Row]:
 
 def run(size: str) -> list[Row]:
     rows = _single(pick(size, 0.5, 5.0, 20.0), pick(size, 20, 200, 200), pick(size, 1, 1, 3))
-    B, T, budget = pick(size, (8, 0.3, 10), (256, 3.0, 100), (1024, 6.0, 100))
-    for share in pick(size, (1,), (1, None), (1, None)):
-        rows += _batch(B, T, budget, share, pick(size, 5, 50, 100))
+    steps = pick(size, 5, 50, 100)
+    T, budget = pick(size, (0.3, 10), (3.0, 100), (6.0, 100))
+    # one fit shared by the batch at the B = 1024; every member its own fit, a slower
+    # path, at a batch 4x smaller
+    for B, share in pick(size, [(8, 1), (8, None)], [(256, 1), (64, None)],
+                         [(1024, 1), (256, None)]):  # fmt: skip
+        rows += _batch(B, T, budget, share, steps)
     return rows
 
 

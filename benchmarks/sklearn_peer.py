@@ -378,7 +378,7 @@ def run(size: str) -> list[Row]:
     try:
         warm_up()
         rows = []
-        for m in pick(size, (30,), (200,), (200, 1000)):
+        for m in pick(size, (30,), (200,), (200, 500)):
             rows.extend(bench(size, m))
         return rows
     finally:

@@ -71,3 +71,29 @@ def test_kernel_gp_option_runs(kernel, model, tmp_path):
         assert z["t"].shape == (12,)
     with np.load(tmp_path / "trajectory.npz") as z:
         assert np.all(np.isfinite(z["f_pred"])) and np.any(z["f_std"] > 0)
+
+
+@pytest.mark.parametrize("kernel", ["rbf", "matern"])
+def test_fast_paths_give_the_reference_trajectory(kernel, monkeypatch):
+    """A learning batch of 24 tetrahedra (288 GPs: the multiply-add squared distances, and
+    block Cholesky updates between fits) against the same run on the reference paths (one
+    batched matrix product, every factor from scratch): the same trajectory to 1e-10."""
+    from flockgp.gp import exact, kernel_eval
+    from flockgp.run import run_variants
+
+    torch.set_num_threads(1)
+    cfg = compose(["graph=tetra", f"kernel={kernel}", "sim.batch=24", "sim.T=0.6",
+                   "gp.budget=20", "gp.iters=5", "gp.warm_iters=3", "compare=[]",
+                   "figures=false"])  # fmt: skip
+    extended = []
+    real = exact.extend_cholesky
+    monkeypatch.setattr(exact, "extend_cholesky", lambda *a: extended.append(1) or real(*a))
+    fast = run_variants(cfg)["learning"].result
+    assert extended, "no block update ran"
+    monkeypatch.setattr(kernel_eval, "CHAIN_MIN_GPS", 10**9)
+    monkeypatch.setattr(exact, "extend_cholesky", lambda *a: None)
+    ref = run_variants(cfg)["learning"].result
+    for key in ("q", "v", "u", "f_pred", "f_std"):
+        a, b = getattr(fast, key), getattr(ref, key)
+        scale = float(b.abs().max())
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-10 * scale, msg=key)

@@ -42,20 +42,32 @@ def odeint_rk4(
     args=None,
     record_every: int = 1,
     callback: Callable[[int, float, torch.Tensor], bool | None] | None = None,
+    advance: Callable[[torch.Tensor], torch.Tensor] | None = None,
+    chunk: int = 1,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Integrate ``steps`` fixed RK4 steps from x0, recording every ``record_every`` steps.
 
     Records include the initial state and, if ``steps`` is not a multiple of record_every, the
     final state. ``callback(step, t, x)`` runs after each step on the new state; returning True
     stops the loop early. Returns (t (R,), x (R, *x0.shape)).
+
+    ``advance(x)``, where given, does ``chunk`` RK4 steps of f at once (a compiled chunk, for an
+    autonomous f: :mod:`flockgp.fused`); the loop takes whole chunks while they fit and single
+    steps of f after, and the callback then runs after each chunk, at the multiples of chunk
+    (which must divide record_every), and after each single step.
     """
+    if advance is not None and (chunk < 1 or record_every % chunk):
+        raise ValueError(f"odeint_rk4: chunk={chunk} does not divide record_every={record_every}")
     n_rec = record_count(steps, record_every)
     ts = torch.empty(n_rec, dtype=torch.float64)
     xs = x0.new_empty((n_rec, *x0.shape))
     ts[0], xs[0] = t0, x0
-    r, x = 1, x0
-    for k in range(1, steps + 1):
-        x = rk4_step(f, t0 + (k - 1) * dt, x, dt, args)
+    r, x, k = 1, x0, 0
+    while k < steps:
+        if advance is not None and steps - k >= chunk:
+            x, k = advance(x), k + chunk
+        else:
+            x, k = rk4_step(f, t0 + k * dt, x, dt, args), k + 1
         if k % record_every == 0 or k == steps:
             ts[r], xs[r] = t0 + k * dt, x
             r += 1

@@ -20,16 +20,17 @@ from torch import Tensor
 from flockgp.control import FlockingController, closed_loop
 from flockgp.disturbances import Disturbance
 from flockgp.errors import (
-    NumericalError,
     ParameterError,
     check_choice,
     check_count,
     check_nonnegative,
     check_positive,
 )
+from flockgp.fused import loop_stepper
 from flockgp.graphs import Framework
 from flockgp.integrate import odeint_rk4, record_count
 from flockgp.layout import batch_major, to_agent_major
+from flockgp.monitor import Monitor
 
 __all__ = ["DType", "SimConfig", "SimResult", "initial_state", "simulate"]
 
@@ -53,6 +54,7 @@ class SimConfig:
         perturb_q, perturb_v: std of the initial-state perturbation of members 1..B-1.
         max_state: a |q| or |v| beyond this marks the run diverged.
         device: "cpu" or "cuda[:k]". dtype: float64 or float32.
+        compile: run the steps as torch.compile'd chunks (:mod:`flockgp.fused`; not a learner).
     """
 
     T: float = 20.0
@@ -64,6 +66,7 @@ class SimConfig:
     max_state: float = 1e8
     device: str = "cpu"
     dtype: DType = DType.float64
+    compile: bool = False
 
     def __post_init__(self):
         self.T = check_positive("T", self.T)
@@ -74,6 +77,8 @@ class SimConfig:
         self.perturb_q = check_nonnegative("perturb_q", self.perturb_q)
         self.perturb_v = check_nonnegative("perturb_v", self.perturb_v)
         self.dtype = check_choice("dtype", self.dtype, DType)
+        if not isinstance(self.compile, bool):
+            raise ParameterError("compile", self.compile, "must be true or false")
         try:
             device = torch.device(self.device)
         except (RuntimeError, TypeError):
@@ -145,92 +150,6 @@ def initial_state(fw: Framework, sim: SimConfig, seed: int = 0) -> Tensor:
     return to_agent_major(q0, v0).to(dtype=sim.torch_dtype, device=sim.device)
 
 
-class _Monitor:
-    """The loop's per-step callback: samples the learner's data, records u, f, f_hat + mu and
-    its std at the recorded states, and stops the run at divergence or a numerical failure."""
-
-    def __init__(self, controller, disturbance, sim: SimConfig, n_rec: int, shape, progress):
-        self.c, self.dist, self.sim = controller, disturbance, sim
-        z = dict(dtype=sim.torch_dtype, device=sim.device)
-        # agent-major (R, n, B, d) buffers; the result is made batch-major once, at the end
-        self.u, self.f_true, self.f_pred, self.f_std = (
-            torch.zeros(n_rec, *shape, **z) for _ in range(4)
-        )
-        self.r = 0
-        self.status, self.stopped_at, self.error = "ok", None, None
-        self.check_every = min(sim.record_every, 100)
-        learner = controller.learner
-        self.sample_steps = round(learner.sample_every / sim.dt) if learner is not None else 0
-        self.sample_steps = max(1, self.sample_steps) if learner is not None else 0
-        self.bar, self.log_every = None, 0
-        if progress == "bar":
-            from tqdm.auto import tqdm
-
-            self.bar = tqdm(total=sim.steps, desc=controller.name, unit="step", leave=False)
-            self.bar_every = max(1, sim.steps // 200)
-        elif progress == "log":  # a log, a notebook, a cluster job: a line every 10%, 5 s apart
-            self.log_every, self.started = max(1, sim.steps // 10), time.perf_counter()
-            self.logged = self.started
-
-    def _log_progress(self, k: int, t: float) -> None:
-        now = time.perf_counter()
-        if now - self.logged < 5.0:
-            return
-        self.logged = now
-        rate = k / max(now - self.started, 1e-9)
-        log.info(
-            "%s: t = %.4g / %.4g s, %.0f steps/s, %.0f s left",
-            self.c.name, t, self.sim.T, rate, (self.sim.steps - k) / rate,
-        )  # fmt: skip
-
-    def force(self, x: Tensor) -> Tensor:
-        if self.dist is None:
-            return torch.zeros_like(x[:, :, 1], memory_format=torch.contiguous_format)
-        return self.dist.from_state(x)
-
-    def record(self, x: Tensor, f: Tensor | None = None) -> None:
-        f = self.force(x) if f is None else f
-        u, comp, std = self.c.act(x, f, with_std=True)
-        r = self.r
-        self.u[r], self.f_true[r] = u, f
-        if comp is not None:
-            self.f_pred[r] = comp
-        if std is not None:
-            self.f_std[r] = std
-        self.r += 1
-
-    def __call__(self, k: int, t: float, x: Tensor) -> bool:
-        sample = self.sample_steps and k % self.sample_steps == 0
-        recorded = k % self.sim.record_every == 0 or k == self.sim.steps
-        f = self.force(x) if sample or recorded else None
-        if sample:
-            learner = self.c.learner
-            learner.measure(t, x, self.c.learning_target(x, f))
-            try:
-                learner.maybe_switch(t)
-            except NumericalError as exc:
-                self.status, self.stopped_at, self.error = "failed", round(t, 9), str(exc)
-                return True
-        if recorded:
-            self.record(x, f)
-        if recorded or k % self.check_every == 0:
-            a = x.abs().max()
-            if not bool(torch.isfinite(a)) or float(a) > self.sim.max_state:
-                self.status, self.stopped_at = "diverged", round(t, 9)
-                finite = bool(torch.isfinite(a))
-                self.error = (
-                    f"|q| or |v| > max_state={self.sim.max_state:g}"
-                    if finite
-                    else ("the state is not finite")
-                )
-                return True
-        if self.bar is not None and k % self.bar_every == 0:
-            self.bar.update(self.bar_every)
-        if self.log_every and k % self.log_every == 0 and k < self.sim.steps:
-            self._log_progress(k, t)
-        return False
-
-
 def simulate(
     framework: Framework,
     controller: FlockingController,
@@ -259,14 +178,20 @@ def simulate(
     elif progress:
         progress = "bar" if tty else "log"
     shape = (framework.n, sim.batch, framework.dim)
-    mon = _Monitor(controller, disturbance, sim, n_rec, shape, progress)
+    mon = Monitor(controller, disturbance, sim, n_rec, shape, progress)
     field = closed_loop(controller, disturbance)
+    advance, chunk = None, 1
+    if sim.compile:  # compiled (and logged) before the clock starts
+        with torch.inference_mode():
+            advance, chunk = loop_stepper(field, controller, x0, sim.dt, mon.periods())
+        mon.start_clock()
     t0 = time.perf_counter()
     # inference_mode is a little lighter per op than no_grad; a learner leaves it to refit and
     # stores samples in place into tensors it made outside.
     with torch.inference_mode():
         mon.record(x0)
-        ts, xs = odeint_rk4(field, x0, 0.0, sim.dt, steps, None, sim.record_every, mon)
+        ts, xs = odeint_rk4(field, x0, 0.0, sim.dt, steps, None, sim.record_every, mon,
+                            advance, chunk)  # fmt: skip
     wall = time.perf_counter() - t0
     if mon.bar is not None:
         mon.bar.close()

@@ -161,6 +161,40 @@ def test_record_count_matches_the_records(steps, every, want):
     assert len(ts) == len(xs) == want
 
 
+@pytest.mark.parametrize("steps,every,chunk", [(20, 4, 4), (23, 4, 2), (3, 6, 6), (12, 6, 1)])
+def test_odeint_in_chunks_takes_the_same_steps(steps, every, chunk):
+    """With advance (chunk steps a call; the loop's own steps for the tail) the records are the
+    plain loop's, bit for bit, and the callback runs after each chunk and each tail step."""
+    A = _matrix("random4")
+    f, x0, dt = _linear(A), torch.linspace(1.0, -1.0, 4, dtype=torch.float64), 0.05
+    calls, advanced = [], []
+
+    def advance(x):
+        advanced.append(1)
+        for _ in range(chunk):
+            x = rk4_step(f, 0.0, x, dt)
+        return x
+
+    def cb(k, t, x):
+        calls.append((k, t))
+
+    ts, xs = odeint_rk4(f, x0, 0.0, dt, steps, None, every)
+    ts_c, xs_c = odeint_rk4(f, x0, 0.0, dt, steps, None, every, cb, advance, chunk)
+    torch.testing.assert_close(ts_c, ts, rtol=0, atol=0)
+    torch.testing.assert_close(xs_c, xs, rtol=0, atol=0)
+    full = steps // chunk * chunk
+    assert len(advanced) == steps // chunk
+    assert [k for k, _ in calls] == [*range(chunk, full + 1, chunk), *range(full + 1, steps + 1)]
+    np.testing.assert_allclose([t for _, t in calls], [k * dt for k, _ in calls], rtol=1e-14)
+
+
+def test_odeint_chunks_must_divide_the_record_period():
+    A = _matrix("rotation")
+    x0 = torch.ones(2, dtype=torch.float64)
+    with pytest.raises(ValueError, match="chunk=4 does not divide record_every=6"):
+        odeint_rk4(_linear(A), x0, 0.0, 0.1, 12, None, 6, None, lambda x: x, 4)
+
+
 # ------------------------------------------------------------------ closed loop vs DOP853
 K_V, K_E = 1.0, 2.0e-5  # conf/controller/nominal.yaml
 

@@ -348,6 +348,8 @@ def test_numerical_failure_stops_the_run_and_keeps_its_records():
         ({"max_state": 0.0}, "max_state"),
         ({"dtype": "float16"}, "dtype"),
         ({"T": "long"}, "T"),
+        ({"compile": "yes"}, "compile"),
+        ({"compile": 1}, "compile"),
     ],
     ids=lambda x: x if isinstance(x, str) else "-".join(f"{k}={v}" for k, v in x.items()),
 )
@@ -390,3 +392,63 @@ def test_learner_batch_must_match_the_run():
     with pytest.raises(ParameterError) as info:
         simulate(fw, ctrl, None, SimConfig(T=0.01, batch=3), progress=False)
     assert info.value.param == "batch"
+
+
+# ------------------------------------------------------------------ sim.compile
+def test_compile_chunk_divides_every_callback_period():
+    from flockgp.fused import MAX_CHUNK, SMALL_STATES, chunk_size
+
+    assert chunk_size([10, 10, 0, 0, 0], 4) == 10 == MAX_CHUNK
+    assert chunk_size([10, 10, 25, 0, 0], 4) == 5  # a learner sampling every 25 steps
+    assert chunk_size([1000, 100, 0, 100, 2000], 4) == 10
+    assert chunk_size([7, 7, 0, 0, 0], 4) == 7
+    assert chunk_size([10, 10, 0, 33, 0], 4) == 1
+    assert chunk_size([10, 10, 0, 0, 0], SMALL_STATES + 1) == 1  # large n*B: a step a call
+
+
+def test_compile_leaves_a_learner_eager(caplog):
+    """A learner's posterior changes at every data switch: its loop runs eager, and says so."""
+    fw, dist = builtin_graph("triangle"), load_disturbance("alignment")
+
+    def go(**kw):
+        learner = GPLearner(budget=8, iters=3, warm_iters=1, n=fw.n, batch=1, dim=fw.dim)
+        ctrl = FlockingController(k_v=K_V, k_e=K_E, graph=fw, learner=learner)
+        return simulate(fw, ctrl, dist, SimConfig(T=0.2, record_every=10, **kw), progress=False)
+
+    eager = go()
+    with caplog.at_level("INFO", logger="flockgp.fused"):
+        fallback = go(compile=True)
+    assert "learning: runs eager" in caplog.text
+    torch.testing.assert_close(fallback.q, eager.q, rtol=0, atol=0)
+
+
+def test_compile_falls_back_to_eager_for_a_field_that_does_not_compile(caplog):
+    fw, dist = builtin_graph("triangle"), load_disturbance("alignment")
+
+    def prior(q, v):  # a graph break (as from a C extension's call), which fullgraph refuses
+        torch._dynamo.graph_break()
+        return torch.zeros_like(v)
+
+    eager = run(fw, dist, prior=prior, T=0.05, record_every=5)
+    with caplog.at_level("WARNING", logger="flockgp.fused"):
+        fallback = run(fw, dist, prior=prior, T=0.05, record_every=5, compile=True)
+    assert "does not compile" in caplog.text and "running eager" in caplog.text
+    torch.testing.assert_close(fallback.q, eager.q, rtol=0, atol=0)
+
+
+@pytest.mark.slow  # one torch.compile: ~10 s with inductor's cache warm, up to a minute cold
+def test_compiled_loop_gives_the_eager_trajectory(caplog):
+    """sim.compile: 2 steps a call (record_every=2), 31 steps (a single tail step), B = 2: the
+    records of the eager loop to 1e-10 of their scale, in float64."""
+    fw, dist = builtin_graph("tetra"), load_disturbance("tetra")
+    kw = dict(T=0.031, record_every=2, batch=2)
+    eager = run(fw, dist, **kw)
+    with caplog.at_level("INFO", logger="flockgp.fused"):
+        fused = run(fw, dist, **kw, compile=True)
+    assert "nominal: 2 RK4 step(s) per call" in caplog.text
+    assert fused.status == "ok" and fused.steps == eager.steps == 31
+    for name in ("t", "q", "v", "u", "f_true", "f_pred"):
+        want, got = getattr(eager, name), getattr(fused, name)
+        assert got.shape == want.shape, name
+        scale = max(1.0, float(want.abs().max()))
+        torch.testing.assert_close(got, want, rtol=0, atol=1e-10 * scale, msg=name)

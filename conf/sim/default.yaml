@@ -9,3 +9,4 @@ perturb_v: 2.0     # std of the initial-velocity perturbation
 max_state: 1.0e8   # |q| or |v| beyond this marks the run diverged
 device: cpu        # cpu | cuda | cuda:k
 dtype: float64     # float64 | float32
+compile: false     # torch.compile the RK4 steps: 2-9x steps/s after a 5-120 s compile; a learner runs eager

@@ -1,0 +1,115 @@
+"""``sim.compile``: the RK4 loop in torch.compile'd chunks of steps.
+
+At small n*B a step of the eager loop is about a hundred tensor ops on a few elements each, and
+its time is per-op overhead: the Python bindings, the dispatcher and allocation take ~94% of it,
+the kernels ~6% (py-spy, tetrahedron at B = 1; ``benchmarks/fused.py``). torch.compile
+(inductor) fuses a whole RK4 step of the closed loop into one C++ kernel; unrolling ``chunk``
+steps into one compiled call also shares the call's own overhead (guards, wrappers, buffers,
+~35 us) between them. The loop's callback then runs after each chunk, so the chunk divides every
+period at which the callback acts (records, checks, progress): it sees the same states.
+
+Compiling costs 3-10 s where inductor's on-disk cache holds the graph and up to 1-2 minutes for
+a new one (2 busy cores; 10 steps a call compile slower than 1), so it pays on long runs only.
+A learning controller runs eager: its posterior changes at every data switch and would be
+recompiled each time. A field that cannot be compiled (a user's prior, say) runs eager too; both
+say so in the log.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+import types
+from collections.abc import Callable, Iterable
+
+import torch
+from torch import Tensor
+
+from flockgp.integrate import VectorField, rk4_step
+
+__all__ = ["MAX_CHUNK", "SMALL_STATES", "chunk_size", "compile_steps", "loop_stepper"]
+
+log = logging.getLogger(__name__)
+
+#: steps per compiled call at small n*B (tetrahedron, B = 1: 1 step 3.7x, 10 steps 9.4x eager).
+MAX_CHUNK = 10
+#: n*B above which one step per call is faster (tetrahedron, 10 steps against 1 step a call:
+#: n*B = 64: 6.5x against 3.7x eager, 512: 4.3x / 2.2x, 1024: 2.5x / 3.2x, 4096: 1.4x / 2.3x).
+SMALL_STATES = 512
+
+Stepper = Callable[[Tensor], Tensor]
+
+
+def chunk_size(periods: Iterable[int], states: int) -> int:
+    """The most steps per compiled call, at most MAX_CHUNK (1 above SMALL_STATES agent states
+    n*B), that divides every nonzero period of the loop's callback."""
+    g = 0
+    for p in periods:
+        g = math.gcd(g, int(p))
+    cap = MAX_CHUNK if states <= SMALL_STATES else 1
+    return max(c for c in range(1, cap + 1) if g % c == 0)
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}"[:300]
+
+
+def compile_steps(
+    field: VectorField, x0: Tensor, dt: float, chunk: int, label: str = "the loop"
+) -> Stepper | None:
+    """``chunk`` RK4 steps of the autonomous ``field`` as one compiled call x -> x(t + chunk dt),
+    compiled on x0 and checked there against the eager steps; None where that fails (logged).
+
+    Call it, and the stepper, in the mode the loop runs in (inference mode in simulate())."""
+
+    def steps(x: Tensor) -> Tensor:
+        for _ in range(chunk):
+            x = rk4_step(field, 0.0, x, dt)
+        return x
+
+    # a code object of its own: dynamo caches graphs per code object, guarded on the gains; one
+    # shared by every stepper fails (recompile limit, 8) from the 9th run with other gains on
+    steps = types.FunctionType(steps.__code__.replace(), steps.__globals__, "steps", None,
+                               steps.__closure__)  # fmt: skip
+    compiled = torch.compile(steps, fullgraph=True, dynamic=False)
+    x = x0.clone()  # in inference mode, as the loop's later states: one graph, not two
+    t0 = time.perf_counter()
+    try:
+        field(0.0, x)  # eager once: the disturbance builds its per-shape tensors outside a graph
+        got = compiled(x)
+    except Exception as exc:  # noqa: BLE001 - any failure to compile means: run eager
+        log.warning("sim.compile: %s: the vector field does not compile (%s); running eager",
+                    label, _first_line(exc))  # fmt: skip
+        return None
+    want = steps(x)
+    scale = 1.0 + float(want.abs().max())
+    err = float((got - want).abs().max())
+    if not err <= 1e4 * torch.finfo(x.dtype).eps * scale:  # NaN included
+        log.warning("sim.compile: %s: the compiled steps differ from the eager ones by %.3g "
+                    "(scale %.3g); running eager", label, err, scale)  # fmt: skip
+        return None
+    log.info("sim.compile: %s: %d RK4 step(s) per call, compiled in %.1f s",
+             label, chunk, time.perf_counter() - t0)  # fmt: skip
+    inference = torch.is_inference_mode_enabled()
+
+    def advance(x: Tensor) -> Tensor:
+        if x.is_inference() != inference:  # the loop's x0, made in the other mode: no 2nd graph
+            x = x.clone()
+        return compiled(x)
+
+    return advance
+
+
+def loop_stepper(field: VectorField, controller, x0: Tensor, dt: float, periods: Iterable[int]):
+    """(stepper, chunk) for simulate(): a compiled chunk of steps of the closed loop ``field``
+    of ``controller`` from the state x0, whose chunk divides the callback's ``periods``; or
+    (None, 1), the eager loop, for a learning controller or a field that does not compile."""
+    if controller.learner is not None:
+        log.info("sim.compile: %s: runs eager (its GP posterior changes at every data switch, "
+                 "which would recompile the loop)", controller.name)  # fmt: skip
+        return None, 1
+    chunk = chunk_size(periods, x0.shape[0] * x0.shape[1])
+    stepper = compile_steps(field, x0, dt, chunk, controller.name)
+    return (None, 1) if stepper is None else (stepper, chunk)

@@ -1,0 +1,115 @@
+"""The run loop's per-step callback (:func:`flockgp.simulate.simulate`): it samples the learner's
+data, records the signals at the recorded states, shows progress and stops the run at divergence
+or a numerical failure."""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import torch
+from torch import Tensor
+
+from flockgp.errors import NumericalError
+
+__all__ = ["Monitor"]
+
+log = logging.getLogger("flockgp.simulate")  # the run's progress lines, as simulate() documents
+
+
+class Monitor:
+    """The loop's per-step callback: samples the learner's data, records u, f, f_hat + mu and
+    its std at the recorded states, and stops the run at divergence or a numerical failure."""
+
+    def __init__(self, controller, disturbance, sim, n_rec: int, shape, progress):
+        self.c, self.dist, self.sim = controller, disturbance, sim
+        z = dict(dtype=sim.torch_dtype, device=sim.device)
+        # agent-major (R, n, B, d) buffers; the result is made batch-major once, at the end
+        self.u, self.f_true, self.f_pred, self.f_std = (
+            torch.zeros(n_rec, *shape, **z) for _ in range(4)
+        )
+        self.r = 0
+        self.status, self.stopped_at, self.error = "ok", None, None
+        self.check_every = min(sim.record_every, 100)
+        learner = controller.learner
+        self.sample_steps = round(learner.sample_every / sim.dt) if learner is not None else 0
+        self.sample_steps = max(1, self.sample_steps) if learner is not None else 0
+        self.bar, self.log_every = None, 0
+        if progress == "bar":
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=sim.steps, desc=controller.name, unit="step", leave=False)
+            self.bar_every = max(1, sim.steps // 200)
+        elif progress == "log":  # a log, a notebook, a cluster job: a line every 10%, 5 s apart
+            self.log_every, self.started = max(1, sim.steps // 10), time.perf_counter()
+            self.logged = self.started
+
+    def start_clock(self) -> None:
+        """Time the progress lines from now (after a compile: :mod:`flockgp.fused`)."""
+        self.started = self.logged = time.perf_counter()
+        if self.bar is not None:
+            self.bar.reset(total=self.sim.steps)
+
+    def _log_progress(self, k: int, t: float) -> None:
+        now = time.perf_counter()
+        if now - self.logged < 5.0:
+            return
+        self.logged = now
+        rate = k / max(now - self.started, 1e-9)
+        log.info(
+            "%s: t = %.4g / %.4g s, %.0f steps/s, %.0f s left",
+            self.c.name, t, self.sim.T, rate, (self.sim.steps - k) / rate,
+        )  # fmt: skip
+
+    def periods(self) -> tuple[int, ...]:
+        """The step periods at whose multiples (and at the last step) the callback acts: a loop
+        may call it only there (:mod:`flockgp.fused`)."""
+        bar = self.bar_every if self.bar is not None else 0
+        return (self.sim.record_every, self.check_every, self.sample_steps, bar, self.log_every)
+
+    def force(self, x: Tensor) -> Tensor:
+        if self.dist is None:
+            return torch.zeros_like(x[:, :, 1], memory_format=torch.contiguous_format)
+        return self.dist.from_state(x)
+
+    def record(self, x: Tensor, f: Tensor | None = None) -> None:
+        f = self.force(x) if f is None else f
+        u, comp, std = self.c.act(x, f, with_std=True)
+        r = self.r
+        self.u[r], self.f_true[r] = u, f
+        if comp is not None:
+            self.f_pred[r] = comp
+        if std is not None:
+            self.f_std[r] = std
+        self.r += 1
+
+    def __call__(self, k: int, t: float, x: Tensor) -> bool:
+        sample = self.sample_steps and k % self.sample_steps == 0
+        recorded = k % self.sim.record_every == 0 or k == self.sim.steps
+        f = self.force(x) if sample or recorded else None
+        if sample:
+            learner = self.c.learner
+            learner.measure(t, x, self.c.learning_target(x, f))
+            try:
+                learner.maybe_switch(t)
+            except NumericalError as exc:
+                self.status, self.stopped_at, self.error = "failed", round(t, 9), str(exc)
+                return True
+        if recorded:
+            self.record(x, f)
+        if recorded or k % self.check_every == 0:
+            a = x.abs().max()
+            if not bool(torch.isfinite(a)) or float(a) > self.sim.max_state:
+                self.status, self.stopped_at = "diverged", round(t, 9)
+                finite = bool(torch.isfinite(a))
+                self.error = (
+                    f"|q| or |v| > max_state={self.sim.max_state:g}"
+                    if finite
+                    else ("the state is not finite")
+                )
+                return True
+        if self.bar is not None and k % self.bar_every == 0:
+            self.bar.update(self.bar_every)
+        if self.log_every and k % self.log_every == 0 and k < self.sim.steps:
+            self._log_progress(k, t)
+        return False

@@ -56,7 +56,7 @@ def _batch(B: int, T: float, budget: int, fit_members, steps: int) -> list[Row]:
     gp = learn.metrics["gp"]
     res = learn.result
     x = to_agent_major(res.q[-1], res.v[-1]).contiguous()
-    rate = rk4_rate(closed_loop(learn.controller, build(cfg)[2]), x, steps) * B * 4
+    rate = rk4_rate(closed_loop(learn.controller, build(cfg)[2]), x, steps) * B * res.framework.n
     share = "per-member fits" if fit_members is None else f"fit_members={fit_members}"
     case = f"tetra learning, B = {B}, budget {budget}, T = {T:g} s, {share}"
     full = B == 1024 and T == 6

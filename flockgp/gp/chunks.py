@@ -62,13 +62,23 @@ class ChunkedFits:
             for name, p in mine.named_parameters():
                 p[sl].copy_(other[name])
 
-    def _by_chunks(self, tx: Tensor, ty: Tensor, fn) -> list:
-        """``fn(model, tx, ty)`` for this model, or for each of its chunk models (with their
-        module state) where the data take several chunks."""
+    def _by_chunks(self, tx: Tensor, ty: Tensor, fn) -> tuple[Tensor, ...]:
+        """The tensors ``fn(model, tx, ty)`` (each with the batch leading) of this model, or
+        of each of its chunk models (with their module state) where the data take several
+        chunks, written into tensors for all agents as they come (no second copy: a
+        10,000-agent SGPR's caches are about 0.8 GB)."""
         chunks = self.chunks(tx.shape[-2])
         if len(chunks) == 1:
-            return [fn(self, tx, ty)]
-        return [fn(self._chunk(sl, tx[sl], ty[sl], state=True), tx[sl], ty[sl]) for sl in chunks]
+            return tuple(fn(self, tx, ty))
+        out: list[Tensor] = []
+        for sl in chunks:
+            parts = fn(self._chunk(sl, tx[sl], ty[sl], state=True), tx[sl], ty[sl])
+            if not out:
+                out = [p.new_empty((self.gp_shape[0], *p.shape[1:])) for p in parts]
+            for whole, part in zip(out, parts, strict=True):
+                whole[sl] = part
+            del parts
+        return tuple(out)
 
 
 def _sliced(state: dict[str, Tensor], sl: slice, gp_shape) -> dict[str, Tensor]:

@@ -35,10 +35,11 @@ class FitOptions:
 
     - ``adam``: ``iters`` steps of size ``lr`` on the sum of the GPs' objectives. Adam is
       elementwise, so each GP moves as if it were fitted alone (what lets
-      :mod:`flockgp.gp.models` fit in chunks of agents).
-    - ``lbfgs``: L-BFGS run for every GP of the batch separately, in one batch (no loop over
-      GPs): each GP has its own curvature pairs (``LBFGS_HISTORY``), its own line search and
-      its own stopping test, so that, as with Adam, a GP moves exactly as if fitted alone.
+      :mod:`flockgp.gp.chunks` fit in chunks of agents).
+    - ``lbfgs``: L-BFGS (:func:`flockgp.gp.lbfgs.batched_lbfgs`) run for every GP of the
+      batch separately, in one batch (no loop over GPs): each GP has its own curvature pairs
+      (``LBFGS_HISTORY``), its own line search and its own stopping test, so that, as with
+      Adam, a GP moves exactly as if fitted alone.
       One L-BFGS over the summed objective (torch's ``LBFGS``) would couple the independent
       GPs through its shared line search and curvature pairs: the GPs whose targets are pure
       noise, whose objective keeps rising as the outputscale goes to 0 and the lengthscale to
@@ -50,9 +51,9 @@ class FitOptions:
       first iteration (no curvature yet) ``lr * min(1, 1 / |g|_1)``, as torch's. A GP stops
       at ``LBFGS_TOLERANCE_GRAD`` or ``LBFGS_TOLERANCE_CHANGE``, or when its line search
       finds no decrease; ``iters`` bounds its iterations and 1.25 ``iters`` its evaluations
-      of the objective (torch's default ``max_eval``). On the tetrahedron's 12 GPs (four of
+      of the objective (torch's default ``max_eval``). On the tetrahedron's 12 GPs (eight of
       them see noise only) it reaches a higher marginal likelihood than Adam's 100 steps, per
-      GP but for noise-only GPs that end in another optimum (within 2 nats), for about 1.5-3
+      GP but for noise-only GPs that end in another optimum (within 2 nats), in about 1.5-2
       times Adam's time.
 
     Both optimize objectives that stay defined: the exact GP's Cholesky adds an escalating

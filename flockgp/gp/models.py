@@ -182,6 +182,11 @@ class GPModel(ChunkedFits, LeaveOneOut):
             elif hyper:
                 opts = self.fit_options
                 self._fit(tx, ty, opts.iters if first else opts.warm_iters)
+            # the last posterior's caches go before the new ones are made (a 10,000-agent
+            # SGPR's are about 0.8 GB)
+            self.posterior = CachedPosterior.prior(
+                self.kernel, self.x_norm, self.gp_shape, self.input_dim
+            )
             with torch.no_grad():
                 self.posterior = self.cache(tx, ty)
             self._loo = None

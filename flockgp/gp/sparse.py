@@ -12,10 +12,11 @@ Ragged data (a validity mask, :class:`flockgp.gp.data.Variance`): the masked dat
 no information (zero rows of K_fu, zero targets), and a GP with c valid points below M keeps
 only min(M, c) of its inducing points (the others are decoupled by an identity block of K_uu,
 :func:`flockgp.gp.modules.masked_kernels`), so each kind equals itself on the valid points
-alone. The objectives are then computed here: SGPR's collapsed bound over the valid points
-(the masked trace entries zeroed, and the log-determinant of the masked noise block,
-n_masked log s^2, taken out), and SVGP's ELBO with its likelihood sum weighted by the mask;
-both divided by the number of valid points, as gpytorch divides by m.
+alone. SGPR's collapsed bound is always computed here (:func:`collapsed_bound`, equal to
+gpytorch's and cheaper), over the valid points where masked (the masked trace entries zeroed,
+and the log-determinant of the masked noise block, n_masked log s^2, taken out); SVGP's ELBO
+is computed here with ragged data, its likelihood sum weighted by the mask. Both are divided
+by the number of valid points, as gpytorch divides by m.
 """
 
 from __future__ import annotations
@@ -45,20 +46,24 @@ __all__ = ["SGPR", "SVGP", "collapsed_bound", "masked_elbo"]
 
 def collapsed_bound(kernel, noise: Tensor, z: Tensor, x: Tensor, y: Tensor, v, w) -> Tensor:
     """Titsias' collapsed bound per valid point, (*batch,): [log N(y | 0, Q + s^2 I)
-    - tr(K - Q) / (2 s^2)] / c over the c valid points (mask w (*batch, m), y 0 where masked),
-    with Q = K_fu K_uu^-1 K_uf from the valid inducing points (mask v (*batch, M)); by the
-    matrix determinant lemma and Woodbury's identity, O(m M^2). noise: s^2 (*batch, 1)."""
+    - tr(K - Q) / (2 s^2)] / c over the c valid points (mask w (*batch, m), y 0 where masked;
+    None: all m valid), with Q = K_fu K_uu^-1 K_uf from the valid inducing points (mask v
+    (*batch, M); None: all); by the matrix determinant lemma and Woodbury's identity,
+    O(m M^2). noise: s^2 (*batch, 1). The value gpytorch's ExactMarginalLogLikelihood gives an
+    InducingPointKernel model (tested), with about a third fewer passes over the (M, m)
+    matrices, which bound a large flock's fit."""
     kuu, kuf = masked_kernels(kernel, z, x, v, w)
     chol = psd_safe_cholesky(kuu)
     a = torch.linalg.solve_triangular(chol, kuf, upper=False)  # (*, M, m): Q = A^T A
     eye = torch.eye(a.shape[-2], dtype=a.dtype, device=a.device)
     lb = psd_safe_cholesky(eye + (a @ a.mT) / noise.unsqueeze(-1))
     c = torch.linalg.solve_triangular(lb, (a @ y.unsqueeze(-1)), upper=False).squeeze(-1)
-    count = w.sum(-1)
+    count = w.sum(-1) if w is not None else y.new_full(y.shape[:-1], float(y.shape[-1]))
     quad = (y.square().sum(-1) - c.square().sum(-1) / noise.squeeze(-1)) / noise.squeeze(-1)
     logdet = 2.0 * lb.diagonal(dim1=-2, dim2=-1).log().sum(-1) + count * noise.squeeze(-1).log()
     kff = to_dense(kernel(x, x, diag=True))
-    trace = ((kff - a.square().sum(-2)) * w).sum(-1) / noise.squeeze(-1)
+    resid = kff - a.square().sum(-2)
+    trace = (resid if w is None else resid * w).sum(-1) / noise.squeeze(-1)
     value = -0.5 * (quad + logdet + count * math.log(2 * math.pi)) - 0.5 * trace
     return value / count.clamp_min(1.0)
 
@@ -100,13 +105,9 @@ class SGPR(GPModel):
         self.module = SGPRModule(tx, ty, self.likelihood, self.kernel, z)
 
     def objective(self, tx, ty):
-        if self.mask is not None:
-            z = self.module.covar_module.inducing_points
-            noise = self.likelihood.noise
-            v, w = self.inducing_mask, self.mask
-            return -collapsed_bound(self.kernel, noise, z, tx, ty, v, w)
-        mll = gpytorch.mlls.ExactMarginalLogLikelihood(self.likelihood, self.module)
-        return -mll(self.module(tx), ty)
+        z = self.module.covar_module.inducing_points
+        v, w = self.inducing_mask, self.mask
+        return -collapsed_bound(self.kernel, self.likelihood.noise, z, tx, ty, v, w)
 
     def inducing_points(self):
         return self.module.covar_module.inducing_points if self.module is not None else None
@@ -115,7 +116,7 @@ class SGPR(GPModel):
         """K_uu = L L^T, A = L^-1 K_uf, P = I + A Lambda^-1 A^T = C C^T:
         w = L^-T P^-1 A Lambda^-1 y, F = L, posterior root C^-1 L^-1 (in chunks of agents,
         :meth:`GPModel.chunks`)."""
-        w, chol, root = _joined(self._by_chunks(tx, ty, SGPR._factors))
+        w, chol, root = self._by_chunks(tx, ty, SGPR._factors)
         z = self.module.covar_module.inducing_points.detach()
         frozen = freeze(self.kernel, self.x_norm, z)
         return CachedPosterior(frozen, w, self.y_norm, chol, root, mask=self.inducing_mask)
@@ -142,13 +143,6 @@ class SGPR(GPModel):
     def _matrix_entries(self, m):
         big_m = min(self.inducing, m)
         return big_m * (big_m + m)
-
-
-def _joined(parts: list[tuple[Tensor, ...]]) -> tuple[Tensor, ...]:
-    """The chunks' tensors joined along the agent axis."""
-    if len(parts) == 1:
-        return parts[0]
-    return tuple(torch.cat(t) for t in zip(*parts, strict=True))
 
 
 class SVGP(GPModel):
@@ -208,7 +202,7 @@ class SVGP(GPModel):
         S_L^T L^-1 (gpytorch's whitened VariationalStrategy in eval mode), in chunks of
         agents (:meth:`GPModel.chunks`)."""
         strat = self.module.variational_strategy
-        w, chol, root = _joined(self._by_chunks(tx, ty, SVGP._factors))
+        w, chol, root = self._by_chunks(tx, ty, SVGP._factors)
         frozen = freeze(self.kernel, self.x_norm, strat.inducing_points.detach())
         jit, v = float(strat.jitter_val), self.inducing_mask
         return CachedPosterior(frozen, w, self.y_norm, chol, root, diag_jitter=jit, mask=v)

@@ -160,3 +160,27 @@ def test_learner_mean_equals_gpytorch_after_online_fit(kind, B, gen):
     torch.testing.assert_close(learner.mean(x), ref_mean, rtol=1e-8, atol=1e-8)
     torch.testing.assert_close(mean, ref_mean, rtol=1e-8, atol=1e-8)
     torch.testing.assert_close(std, ref_std, rtol=1e-8, atol=0)
+
+
+@pytest.mark.parametrize("name", list(KERNELS))
+def test_sgpr_objective_equals_gpytorch_mll(name, data, gen):
+    """SGPR's hand-written collapsed bound equals gpytorch's ExactMarginalLogLikelihood on its
+    InducingPointKernel model (with the kernel's added trace term), value and gradient with
+    respect to every hyperparameter and the inducing points, moved off the data."""
+    gpm, tx, ty = _kind("sgpr", name, data, gen)
+    with torch.no_grad():
+        z = gpm.module.covar_module.inducing_points
+        z.add_(0.2 * torch.randn(z.shape, generator=gen, dtype=DT))
+    gpm.module.train()
+    gpm.likelihood.train()
+    params = gpm.trainable()
+    with torch.enable_grad():
+        got = gpm.objective(tx, ty)
+        got_grads = torch.autograd.grad(got.sum(), params)
+        mll = gpytorch.mlls.ExactMarginalLogLikelihood(gpm.likelihood, gpm.module)
+        ref = -mll(gpm.module(tx), ty)
+        ref_grads = torch.autograd.grad(ref.sum(), params)
+    assert got.shape == ref.shape == data["shape"]
+    torch.testing.assert_close(got, ref, rtol=1e-10, atol=1e-10)
+    for g, r in zip(got_grads, ref_grads, strict=True):
+        torch.testing.assert_close(g, r, rtol=1e-8, atol=1e-10)

@@ -8,10 +8,12 @@ tests: seconds, numbers meaningless), ``"quick"`` and ``"full"`` (the README's f
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import resource
 import statistics
+import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -125,6 +127,16 @@ def rk4_rate(field, x0: torch.Tensor, steps: int, repeats: int = 3, dt: float = 
 
     with torch.inference_mode():
         return steps / median_time(loop, repeats)
+
+
+def spawn(module: str, *args) -> dict:
+    """``python -m benchmarks.<module> --point ARGS...`` in its own process (so that its
+    memory peak is its own), and the JSON object that its last line of output prints."""
+    cmd = [sys.executable, "-m", f"benchmarks.{module}", "--point", *map(str, args)]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if out.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{out.stderr[-2000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def peak_rss_mib() -> float:

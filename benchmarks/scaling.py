@@ -1,6 +1,6 @@
 """Scaling curves: agent-steps/s of the nominal and the learning loop against the number of
 agents n (3D Henneberg graphs, B = 1) and against the batch B (the tetrahedron), with each
-point's memory peak; and a 10,000-agent 3D learning run with SGPR.
+point's memory peak (the 10,000-agent learning run is :mod:`benchmarks.big_learning`).
 
 Every point runs in its own process, so that its peak resident memory is its own. The learning
 loop is timed once its data are full: exact GPs with ``M_DATA`` points each, fitted offline,
@@ -12,14 +12,12 @@ the posterior mean in every RK4 stage. Writes ``scaling.png`` beside results.jso
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import torch
 
-from benchmarks.common import Row, peak_rss_mib, pick, rk4_rate
+from benchmarks.common import Row, peak_rss_mib, pick, rk4_rate, spawn
 
 M_DATA = 50  # points per GP in the learning curves
 NS = (4, 10, 30, 100, 300, 1000, 3000, 10_000)
@@ -48,29 +46,6 @@ def point(kind: str, n: int, B: int, steps: int) -> dict:
     sec = 1.0 / rk4_rate(closed_loop(ctrl, None), x0, steps)
     return {"kind": kind, "n": n, "B": B, "agent_steps_per_s": n * B / sec, "s_per_step": sec,
             "peak_mib": peak_rss_mib(), "import_mib": base}  # fmt: skip
-
-
-def big_learning_run(n: int, steps: int, model: str) -> dict:
-    """A whole learning run (sampling, switches, fits) of n agents in 3D, ``steps`` RK4 steps."""
-    from flockgp.run import compose, run_variants
-
-    over = ["graph=henneberg", f"graph.n={n}", "graph.dim=3", "disturbance=none", f"gp={model}",
-            f"sim.T={steps * 1e-3:g}", "sim.dt=1e-3", "compare=[]", "figures=false",
-            "threads=1", "~bound"]  # fmt: skip
-    t0 = time.perf_counter()
-    runs = run_variants(compose(["controller=learning"] + over))
-    wall = time.perf_counter() - t0
-    m = runs["learning"].metrics
-    return {"n": n, "steps": steps, "model": model, "wall_s": wall, "loop_s": m["wall_time_s"],
-            "fit_time_s": m["gp"]["fit_time_s"], "peak_mib": peak_rss_mib()}  # fmt: skip
-
-
-def _spawn(*args) -> dict:
-    cmd = [sys.executable, "-m", "benchmarks.scaling", "--point", *map(str, args)]
-    out = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    if out.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed:\n{out.stderr[-2000:]}")
-    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def plot(points: list[dict], path: Path) -> None:
@@ -110,19 +85,11 @@ def run(size: str, out_dir: Path | None = None) -> list[Row]:
             n, B = (v, 1) if curve == "n" else (4, v)
             steps = max(3, min(pick(size, 20, 200, 500), int(2e6 / (n * B))))
             for kind in ("nominal", "learning"):
-                p = {**_spawn(kind, n, B, steps), "curve": curve}
+                p = {**spawn("scaling", kind, n, B, steps), "curve": curve}
                 points.append(p)
                 rows.append(Row("scaling", f"{kind}, n = {n}, B = {B}", "agent-steps/s",
                                 p["agent_steps_per_s"], True,
                                 notes=f"peak {p['peak_mib']:.0f} MiB", extra=p))  # fmt: skip
-    # 1,000 steps (the issue's size) passed 3.8 GB after 10 minutes and was stopped: 200 here
-    n_big, steps_big = pick(size, (50, 10), (10_000, 100), (10_000, 200))
-    big = _spawn("big", n_big, steps_big, "sgpr")
-    rows.append(Row("scaling", f"learning run, n = {n_big} (3D), SGPR, {steps_big} steps",
-                    "MiB", big["peak_mib"], False, target="< 4096 MiB peak",
-                    met=big["peak_mib"] < 4096,
-                    notes=f"{big['wall_s']:.1f} s in all, fits {big['fit_time_s']:.1f} s",
-                    extra=big))  # fmt: skip
     if out_dir is not None:
         plot(points, Path(out_dir) / "scaling.png")
     return rows
@@ -132,10 +99,7 @@ if __name__ == "__main__":
     if "--point" in sys.argv:
         i = sys.argv.index("--point")
         kind, a, b = sys.argv[i + 1 : i + 4]
-        if kind == "big":
-            print(json.dumps(big_learning_run(int(a), int(b), sys.argv[i + 4])))
-        else:
-            print(json.dumps(point(kind, int(a), int(b), int(sys.argv[i + 4]))))
+        print(json.dumps(point(kind, int(a), int(b), int(sys.argv[i + 4]))))
     else:
         from benchmarks.common import print_rows
 

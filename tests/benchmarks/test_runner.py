@@ -9,7 +9,7 @@ import math
 import pytest
 
 from benchmarks import __main__ as runner
-from benchmarks import core, gp, learning, scaling
+from benchmarks import big_learning, core, gp, learning, scaling
 from benchmarks.common import Row, fmt, markdown
 
 
@@ -28,7 +28,9 @@ def check_rows(rows: list[Row], benchmark: str) -> None:
         json.dumps(r.as_dict())  # plain data
 
 
-@pytest.mark.parametrize("module", [core, gp, learning, scaling], ids=lambda m: m.__name__)
+@pytest.mark.parametrize(
+    "module", [core, gp, learning, scaling, big_learning], ids=lambda m: m.__name__
+)
 def test_benchmark_runs_tiny_and_returns_rows(module, tmp_path):
     kwargs = {"out_dir": tmp_path} if module is scaling else {}
     check_rows(module.run("tiny", **kwargs), module.__name__.split(".")[-1])
@@ -50,6 +52,60 @@ def test_runner_writes_results_and_records_a_failure(tmp_path, monkeypatch, caps
     assert report["modules"]["gp"]["rows"] and "error" not in report["modules"]["gp"]
     md = (tmp_path / "results.md").read_text()
     assert "| gp |" in md and "core: RuntimeError: boom" in md
+
+
+def test_big_learning_run_fits_and_reports_its_own_peak():
+    """The tiny run reaches its first switch (a fit of every GP), in its own process."""
+    (peak, wall) = big_learning.run("tiny")
+    p = peak.extra
+    assert p["fits"] >= 1 and p["fit_time_s"] > 0 and p["n"] == 50 and p["steps"] == 60
+    assert peak.metric == "MiB" and peak.flockgp == p["peak_mib"] and wall.flockgp == p["wall_s"]
+
+
+def test_runner_merge_keeps_the_other_modules(tmp_path, monkeypatch):
+    """--merge reruns the --only modules into results.json; the others keep their rows and the
+    time they were measured, and results.md names what was rerun."""
+    monkeypatch.setattr(core, "run", lambda size: [Row("core", "a", "s", 1.0, False)])
+    monkeypatch.setattr(gp, "run", lambda size: [Row("gp", "b", "s", 2.0, False)])
+    out = ["--size", "tiny", "--out", str(tmp_path)]
+    assert runner.main([*out, "--only", "core,gp"]) == 0
+    first = json.loads((tmp_path / "results.json").read_text())
+    monkeypatch.setattr(gp, "run", lambda size: [Row("gp", "b", "s", 3.0, False)])
+    monkeypatch.setattr(runner, "datetime", _Later)
+    assert runner.main([*out, "--only", "gp", "--merge"]) == 0
+    merged = json.loads((tmp_path / "results.json").read_text())
+    assert list(merged["modules"]) == ["core", "gp"]
+    assert merged["started"] == first["started"]
+    assert merged["modules"]["core"] == first["modules"]["core"]
+    assert merged["modules"]["gp"]["rows"][0]["flockgp"] == 3.0
+    assert merged["modules"]["gp"]["measured"] == _Later.STAMP
+    md = (tmp_path / "results.md").read_text()
+    assert "| core | a | 1 s |" in md and "| gp | b | 3 s |" in md
+    assert f"rerun alone with --merge: gp at {_Later.STAMP}" in md.splitlines()[0]
+    # without --merge the report holds this run's modules only
+    assert runner.main([*out, "--only", "gp"]) == 0
+    assert list(json.loads((tmp_path / "results.json").read_text())["modules"]) == ["gp"]
+
+
+def test_runner_merge_refuses_another_machine(tmp_path, monkeypatch):
+    monkeypatch.setattr(gp, "run", lambda size: [Row("gp", "b", "s", 2.0, False)])
+    out = ["--size", "tiny", "--out", str(tmp_path), "--only", "gp"]
+    assert runner.main(out) == 0
+    report = json.loads((tmp_path / "results.json").read_text())
+    report["machine"]["cpu"] = "another CPU"
+    (tmp_path / "results.json").write_text(json.dumps(report))
+    with pytest.raises(SystemExit, match="another CPU"):
+        runner.main([*out, "--merge"])
+
+
+class _Later(runner.datetime):
+    """datetime whose now() is a fixed later time (a second run's stamp)."""
+
+    STAMP = "2030-01-01T00:00:00+00:00"
+
+    @classmethod
+    def now(cls, tz=None):
+        return runner.datetime.fromisoformat(cls.STAMP)
 
 
 def test_runner_refuses_an_unknown_module(tmp_path, capsys):

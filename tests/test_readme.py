@@ -78,3 +78,23 @@ def test_readme_python_runs(code, tmp_path):
         [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=600
     )
     assert proc.returncode == 0, proc.stderr
+
+
+def _table_rows(text: str) -> list[str]:
+    """The rows of the benchmark table (the one headed ``| benchmark | case |``)."""
+    lines = text.splitlines()
+    start = lines.index("| benchmark | case | flockgp | peer | ratio | target | met |")
+    rows = []
+    for line in lines[start + 2 :]:
+        if not line.startswith("|"):
+            break
+        rows.append(line)
+    return rows
+
+
+def test_readme_performance_table_is_results_md():
+    """The README's Performance table is benchmarks/results.md's, row for row, but for the
+    scaling curves' points (drawn in scaling.png instead)."""
+    results = (Path(__file__).resolve().parents[1] / "benchmarks" / "results.md").read_text()
+    want = [r for r in _table_rows(results) if not r.startswith("| scaling | ")]
+    assert want and _table_rows(README) == want

@@ -43,10 +43,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--merge", action="store_true",
                     help="keep the other modules' entries of an existing results.json")  # fmt: skip
     args = ap.parse_args(argv)
-    names = MODULES if args.only is None else tuple(args.only.split(","))
+    names = MODULES if args.only is None else tuple(n for n in args.only.split(",") if n)
     unknown = [n for n in names if n not in MODULES]
-    if unknown:
-        ap.error(f"--only={args.only}: unknown module(s) {', '.join(unknown)}")
+    if unknown or not names:
+        what = f"unknown module(s) {', '.join(unknown)}" if unknown else "no module named"
+        ap.error(f"--only={args.only!r}: {what}; choose from {','.join(MODULES)}")
     os.environ["OMP_NUM_THREADS"] = str(args.threads)  # for the subprocesses
     torch.set_num_threads(args.threads)
     out = Path(args.out)
@@ -54,7 +55,10 @@ def main(argv: list[str] | None = None) -> int:
     started = datetime.now(timezone.utc).isoformat(timespec="seconds")
     report = {"machine": machine(), "size": args.size, "started": started, "modules": {}}
     if args.merge:
-        report = _merge_base(out / "results.json", report)
+        try:
+            report = _merge_base(out / "results.json", report)
+        except ValueError as exc:
+            ap.error(str(exc))
     for name in names:
         t0 = time.perf_counter()
         print(f"benchmarks: {name} ...", file=sys.stderr, flush=True)
@@ -95,14 +99,18 @@ def main(argv: list[str] | None = None) -> int:
 
 def _merge_base(path: Path, report: dict) -> dict:
     """The existing report at ``path`` (its size, start and module entries), which this run's
-    modules will replace; ``report`` itself where there is none. Refused (SystemExit) where it
-    was measured on another machine, torch or thread count: its rows would not compare."""
+    modules will replace; ``report`` itself where there is none (a fresh report). ValueError
+    where it was measured on another machine, torch or thread count: its rows would not
+    compare."""
     if not path.is_file():
         return report
     old = json.loads(path.read_text())
-    if old.get("machine") != report["machine"]:
-        raise SystemExit(f"--merge: {path} was measured on {old.get('machine')}, not on this "
-                         f"{report['machine']}; rerun every module instead")  # fmt: skip
+    mine, theirs = report["machine"], old.get("machine", {})
+    differ = [f"{k}={theirs.get(k)!r} there, {mine.get(k)!r} here"
+              for k in sorted(set(mine) | set(theirs)) if mine.get(k) != theirs.get(k)]  # fmt: skip
+    if differ:
+        raise ValueError(f"--merge: {path} was measured elsewhere ({'; '.join(differ)}); "
+                         "rerun every module instead")  # fmt: skip
     for entry in old.get("modules", {}).values():
         entry.setdefault("measured", old["started"])
         entry.setdefault("size", old["size"])

@@ -42,8 +42,8 @@ def run(size: str) -> list[Row]:
     n, steps = pick(size, (50, 60), (10_000, 100), (10_000, 1000))
     p = spawn("big_learning", n, steps, "sgpr")
     case = f"learning run, n = {n} (3D), SGPR, {steps} steps"
-    notes = (f"{p['fits']} fits of {3 * n} GPs, {p['fit_time_s']:.0f} s of the "
-             f"{p['wall_s']:.0f} s")  # fmt: skip
+    fits = f"{p['fits']} fit{'s' if p['fits'] != 1 else ''}"
+    notes = f"{fits} of {3 * n} GPs, {p['fit_time_s']:.0f} s of the {p['wall_s']:.0f} s"
     return [
         Row("big_learning", f"{case}: peak memory", "MiB", p["peak_mib"], False,
             target=f"< {TARGET_MIB} MiB peak", met=p["peak_mib"] < TARGET_MIB, extra=p),

@@ -43,7 +43,7 @@ def point(kind: str, n: int, B: int, steps: int) -> dict:
         v = 10.0 * torch.randn(n, B, M_DATA, 3, generator=g, dtype=torch.float64)
         learner.fit_offline(v, 300.0 * torch.sin(0.2 * v))
     ctrl = FlockingController(1.0, 2e-5, learner=learner, graph=fw, batch=B)
-    sec = 1.0 / rk4_rate(closed_loop(ctrl, None), x0, steps)
+    sec = 1.0 / rk4_rate(closed_loop(ctrl, None), x0, steps, repeats=5)
     return {"kind": kind, "n": n, "B": B, "agent_steps_per_s": n * B / sec, "s_per_step": sec,
             "peak_mib": peak_rss_mib(), "import_mib": base}  # fmt: skip
 
@@ -53,6 +53,7 @@ def plot(points: list[dict], path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
     fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharex="col", constrained_layout=True)
     for col, (axis, label) in enumerate(
@@ -69,11 +70,23 @@ def plot(points: list[dict], path: Path) -> None:
         axes[1, col].set_ylabel("peak resident memory [MiB]")
         axes[1, col].set_xlabel(label)
         for ax in axes[:, col]:
+            # ticks at 1, 2, 3 and 5 of each decade, written 300, 2,000 or 5e5
+            ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 3.0, 5.0)))
+            ax.yaxis.set_major_formatter(FuncFormatter(_tick))
+            ax.yaxis.set_minor_formatter(NullFormatter())
             ax.grid(True, which="both", alpha=0.3)
             ax.legend()
     fig.suptitle(f"flockgp throughput, CPU, 1 thread, float64, torch {torch.__version__}")
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def _tick(value: float, _pos) -> str:
+    """A log axis' tick: 300, 2,000 below 10,000, else 5e5."""
+    if value < 1e4:
+        return f"{value:,.0f}"
+    mant, exp = f"{value:.0e}".split("e")
+    return f"{mant}e{int(exp)}"
 
 
 def run(size: str, out_dir: Path | None = None) -> list[Row]:
@@ -83,7 +96,9 @@ def run(size: str, out_dir: Path | None = None) -> list[Row]:
     for curve, values in (("n", ns), ("B", bs)):
         for v in values:
             n, B = (v, 1) if curve == "n" else (4, v)
-            steps = max(3, min(pick(size, 20, 200, 500), int(2e6 / (n * B))))
+            # at least about 0.5 s per timed repeat: the points of a few agents, timed over
+            # 500 steps (0.1 s), scattered by 1.4x between processes of the same point
+            steps = max(3, min(pick(size, 20, 200, 3000), int(2e6 / (n * B))))
             for kind in ("nominal", "learning"):
                 p = {**spawn("scaling", kind, n, B, steps), "curve": curve}
                 points.append(p)

@@ -87,15 +87,24 @@ def test_runner_merge_keeps_the_other_modules(tmp_path, monkeypatch):
     assert list(json.loads((tmp_path / "results.json").read_text())["modules"]) == ["gp"]
 
 
-def test_runner_merge_refuses_another_machine(tmp_path, monkeypatch):
+@pytest.mark.parametrize(("key", "value"), [("cpu", "another CPU"), ("threads", 2)])
+def test_runner_merge_refuses_another_machine(key, value, tmp_path, monkeypatch, capsys):
+    """A results.json measured elsewhere is refused with one line naming what differs, and is
+    left as it was."""
     monkeypatch.setattr(gp, "run", lambda size: [Row("gp", "b", "s", 2.0, False)])
     out = ["--size", "tiny", "--out", str(tmp_path), "--only", "gp"]
     assert runner.main(out) == 0
     report = json.loads((tmp_path / "results.json").read_text())
-    report["machine"]["cpu"] = "another CPU"
+    report["machine"][key] = value
     (tmp_path / "results.json").write_text(json.dumps(report))
-    with pytest.raises(SystemExit, match="another CPU"):
+    before = (tmp_path / "results.json").read_text()
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:
         runner.main([*out, "--merge"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert f"{key}={value!r} there" in err and "--merge" in err
+    assert (tmp_path / "results.json").read_text() == before
 
 
 class _Later(runner.datetime):
@@ -108,10 +117,14 @@ class _Later(runner.datetime):
         return runner.datetime.fromisoformat(cls.STAMP)
 
 
-def test_runner_refuses_an_unknown_module(tmp_path, capsys):
+@pytest.mark.parametrize("only", ["nope", "core,nope", "", ","])
+def test_runner_refuses_an_unknown_module(only, tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
-        runner.main(["--only", "nope", "--out", str(tmp_path)])
-    assert exc.value.code == 2 and "nope" in capsys.readouterr().err
+        runner.main(["--only", only, "--out", str(tmp_path)])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert exc.value.code == 2 and f"--only={only!r}" in err and "choose from core," in err
+    assert ("nope" in err) == ("nope" in only)
+    assert not (tmp_path / "results.json").exists()
 
 
 @pytest.mark.parametrize(
@@ -126,3 +139,10 @@ def test_markdown_ratio_and_target_columns():
     rows = [Row("x", "fast", "s", 1.0, False, "peer", 4.0, "< 2 s", True)]
     line = markdown(rows).splitlines()[-1]
     assert line == "| x | fast | 1 s | peer: 4 | 4x | < 2 s | yes |"
+
+
+@pytest.mark.parametrize(
+    ("value", "text"), [(300.0, "300"), (2000.0, "2,000"), (5e5, "5e5"), (3e6, "3e6")]
+)
+def test_scaling_tick_labels(value, text):
+    assert scaling._tick(value, None) == text

@@ -14,6 +14,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import _forkcli as forkcli
 import pytest
 
 README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
@@ -66,13 +67,7 @@ def test_readme_command_runs(command, tmp_path):
         (tmp_path / "myconf" / "disturbance" / "mine.yaml").write_text(yaml)
     multirun = "-m" in args or "--multirun" in args
     where = f"hydra.sweep.dir={tmp_path / 'sweep'}" if multirun else f"hydra.run.dir={tmp_path}"
-    proc = subprocess.run(
-        [sys.executable, "-m", "flockgp.run", *args, *SHORT, where],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    proc = forkcli.cli(tmp_path, *args, *SHORT, where, timeout=600)  # python -m, forked
     assert proc.returncode == 0, proc.stderr
     found = list(tmp_path.rglob("metrics.json"))
     assert found, "no metrics.json"

@@ -1,13 +1,14 @@
-"""The Hydra CLI end to end, by subprocess: ``python -m flockgp.run ...`` from a tmp cwd."""
+"""The Hydra CLI end to end, by process: ``python -m flockgp.run ...`` from a tmp cwd (forked
+from a server that has imported it, tests/_forkcli.py; the default run in a fresh interpreter)."""
 
 from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import _forkcli as forkcli
 import numpy as np
 import pytest
 from _helpers import graph_values
@@ -27,14 +28,10 @@ METRIC_KEYS = {
 PER_AGENT = ("q", "v", "u", "f_true", "f_pred", "f_std")
 
 
-def cli(cwd: Path, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "flockgp.run", *args],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+def cli(cwd: Path, *args: str, timeout: float = 300, fresh: bool = False):
+    """``python -m flockgp.run *args`` in ``cwd``, forked from a server that has imported the CLI
+    (tests/_forkcli.py); ``fresh``: a new interpreter, the entry point itself."""
+    return forkcli.cli(cwd, *args, timeout=timeout, fresh=fresh)
 
 
 def run_in(tmp: Path, *args: str, **kw) -> tuple[subprocess.CompletedProcess, Path]:
@@ -55,7 +52,7 @@ def load_npz(path: Path) -> dict:
 # ------------------------------------------------------------------ successful runs
 @pytest.mark.slow
 def test_default_short_run(tmp_path):
-    proc, out = run_in(tmp_path, "sim.T=0.5")
+    proc, out = run_in(tmp_path, "sim.T=0.5", fresh=True)  # the entry point, not a fork
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads((out / "metrics.json").read_text())
     assert METRIC_KEYS <= set(metrics)

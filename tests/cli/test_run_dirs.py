@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+import _forkcli as forkcli
 import pytest
 from _helpers import file_tree
 
@@ -24,15 +25,9 @@ FAST = ["sim.T=0.2", "figures=false", "gp.budget=10", "gp.fit.iters=3", "~bound"
 
 
 def cli(cwd, *args, env=None, timeout=300):
-    env = {**os.environ, "MPLBACKEND": "Agg", **(env or {})}
-    return subprocess.run(
-        [sys.executable, "-m", "flockgp.run", *map(str, args)],
-        cwd=cwd,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    """The CLI forked from its server (tests/_forkcli.py), with ``env`` over this process's."""
+    return forkcli.cli(cwd, *args, env={**os.environ, "MPLBACKEND": "Agg", **(env or {})},
+                       timeout=timeout)  # fmt: skip
 
 
 def errors(proc) -> list[str]:

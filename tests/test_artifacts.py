@@ -15,6 +15,9 @@ from flockgp import artifacts
 from flockgp.cli.messages import label
 from flockgp.run import compose, run
 
+#: one worker runs the module: its module fixture is made once (pytest-xdist --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("artifacts")
+
 #: the paper's 3D scenario, short: learning with known and nominal beside it (51 records)
 OVERRIDES = ["experiment=tetra", "sim.T=0.5", "gp.budget=20", "gp.fit.iters=10"]
 OVERRIDES += ["gp.fit.warm_iters=3"]

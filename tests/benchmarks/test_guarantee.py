@@ -7,6 +7,9 @@ import pytest
 
 from benchmarks import guarantee
 
+#: one worker runs the module: its module fixture is made once (pytest-xdist --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("guarantee_bench")
+
 
 @pytest.fixture(scope="module")
 def short():

@@ -12,6 +12,9 @@ import torch
 
 from benchmarks import ode_peers as op
 
+#: one worker runs the module: its module fixture is made once (pytest-xdist --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("ode_peers")
+
 
 def _has(*modules: str) -> bool:
     try:

@@ -23,6 +23,9 @@ from flockgp.layout import agent_major, from_agent_major, to_agent_major
 from flockgp.run import ConfigError, compose, run_variants
 from flockgp.simulate import SimConfig, simulate
 
+#: one worker runs the module: its module fixture is made once (pytest-xdist --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("presets")
+
 PRESETS = sorted(p.name[:-5] for p in (files("flockgp.conf") / "controller").iterdir()
                  if p.name.endswith(".yaml"))  # fmt: skip
 SHORT = ["sim.T=0.4", "sim.record_every=20", "gp.budget=12", "gp.fit.iters=5"]

@@ -175,15 +175,18 @@ def _sklearn_fixed(sp, learner, data):
     return lml, (out * scale[:, None] + loc[:, None]).transpose(1, 0, 2)[:, :, None]
 
 
-@pytest.mark.parametrize(("m", "agents"), [(200, 4), pytest.param(500, 2, marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    ("m", "agents"), [(200, 2), pytest.param(200, 4, marks=pytest.mark.slow),
+                      pytest.param(500, 2, marks=pytest.mark.slow)]
+)  # fmt: skip
 def test_lbfgs_fits_noise_only_gps_at_least_as_well_as_adam(m, agents, monkeypatch):
     """The tetra peer data (the GPs of agents 2 and 4 and two more see noise only): one
     L-BFGS over the summed objective drove their raw parameters to +-2000 and failed with a
     non-PD kernel matrix. Per-GP L-BFGS fits without error, every GP's marginal likelihood
     (scikit-learn's, at the fitted hyperparameters) is at least Adam's, and the means equal
     scikit-learn's.
-    m = 500: agents 1 and 2 alone (the GPs are independent; they hold the three GPs that end
-    in another optimum than Adam's), to halve the time."""
+    agents = 2: agents 1 and 2 alone (the GPs are independent; they hold the three GPs that end
+    in another optimum than Adam's and agent 2's noise-only ones), to halve the time."""
     pytest.importorskip("sklearn")
     from benchmarks import sklearn_peer as sp
 

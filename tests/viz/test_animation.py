@@ -18,6 +18,9 @@ from flockgp.run import compose, run_variants
 from flockgp.viz import AnimationFormat, View, VizConfig, animation_panels, frame_indices
 from flockgp.viz import animation as anim
 
+#: one worker runs the module: its module fixture is made once (pytest-xdist --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("animation")
+
 #: the tetra at T = 2 s, learning beside nominal, recorded every 10 steps: 201 records
 OVERRIDES = ["experiment=tetra", "sim.T=2", "compare=[nominal]", "figures=false", "gp.budget=40"]
 #: tab:cyan, the predicted force's colour; no blend of the other drawn colours (the agents'

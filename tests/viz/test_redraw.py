@@ -20,6 +20,9 @@ from flockgp.artifacts import PER_AGENT
 from flockgp.run import run
 from flockgp.viz import redraw
 
+#: one worker runs the module: its module fixture is made once (pytest-xdist --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("redraw")
+
 #: the paper's 3D scenario, short: learning with known and nominal beside it (51 records)
 OVERRIDES = ["experiment=tetra", "sim.T=0.5", "gp.budget=20", "gp.fit.iters=10"]
 OVERRIDES += ["gp.fit.warm_iters=3"]

@@ -172,7 +172,8 @@ def bad_runs(tmp_path_factory):
         return dict(pool.map(go, BAD))
 
 
-@pytest.mark.slow  # the shared fixture runs all the processes (~10-15 s on 2 cores)
+@pytest.mark.slow  # the shared fixture runs all the processes
+@pytest.mark.xdist_group("bad_runs")  # on one worker: the fixture runs once
 @pytest.mark.parametrize("name", list(BAD))
 def test_bad_input_fails_cleanly(bad_runs, name):
     proc, tmp, out = bad_runs[name]
@@ -254,6 +255,7 @@ def figure_runs(tmp_path_factory):
 
 
 @pytest.mark.slow  # one CLI run per value
+@pytest.mark.xdist_group("figure_runs")  # on one worker: the fixture runs once
 @pytest.mark.parametrize("value", OFF)
 def test_figures_off_writes_no_figures(figure_runs, value):
     from flockgp.run import compose

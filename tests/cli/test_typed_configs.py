@@ -14,11 +14,10 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import os
-import subprocess
-import sys
 from concurrent.futures import ThreadPoolExecutor
 from functools import cache
 
+import _forkcli as forkcli
 import pytest
 from _helpers import CONF, refusal
 from _tiers import quick_sample
@@ -293,15 +292,14 @@ def cli_typos(tmp_path_factory):
         tmp = root / str(i)
         tmp.mkdir()
         args = [*CLI_TYPOS[i][0], "sim.T=0.05", f"hydra.run.dir={tmp / 'run'}"]
-        proc = subprocess.run([sys.executable, "-m", "flockgp.run", *args], cwd=tmp,
-                              capture_output=True, text=True, timeout=120)  # fmt: skip
-        return i, (proc, tmp)
+        return i, (forkcli.cli(tmp, *args, timeout=120), tmp)  # python -m, forked
 
     with ThreadPoolExecutor(max_workers=2) as pool:
         return dict(pool.map(go, range(len(CLI_TYPOS))))
 
 
-@pytest.mark.slow  # a process each (~3 s)
+@pytest.mark.slow  # a process each
+@pytest.mark.xdist_group("cli_typos")  # on one worker: the fixture runs once
 @pytest.mark.parametrize("i", range(len(CLI_TYPOS)), ids=[k for _, k in CLI_TYPOS])
 def test_a_typo_through_the_cli_is_one_line_exit_2_no_artifacts(cli_typos, i):
     proc, tmp = cli_typos[i]

@@ -43,7 +43,7 @@ class Exact(GPModel):
 
     kind = ModelKind.exact
 
-    def objective(self, tx: Tensor, ty: Tensor) -> Tensor:
+    def objective(self, tx: Tensor, ty: Tensor, index=None) -> Tensor:
         """The negative exact marginal log likelihood per valid point.
 
         The direct Cholesky objective (:func:`flockgp.gp.fit.exact_mll`) for ragged data and
@@ -53,15 +53,23 @@ class Exact(GPModel):
         Args:
             tx: normalized training inputs (n, B, d, m, p).
             ty: normalized targets (n, B, d, m) (0 at masked slots).
+            index: the GPs to evaluate (the direct objective only, :meth:`takes_index`), as
+                :meth:`flockgp.gp.model.GPModel.take` takes them; None: all.
 
         Returns:
-            (n, B, d), differentiable in the hyperparameters.
+            (n, B, d), differentiable in the hyperparameters; (k,) for an ``index``.
 
         Raises:
             NotImplementedError: ragged data with hyperparameter priors.
+            ValueError: an ``index`` where the objective is gpytorch's.
         """
         w = self.training_data()[2]
         priors = any(True for _ in self.named_priors())
+        if index is not None:
+            if not self.takes_index(ty.shape[-1]):
+                raise ValueError("a subset of the GPs is evaluated by the direct objective only")
+            x, y, w = self.take(tx, index), self.take(ty, index), self.take(w, index)
+            return -self.on_subset(index, self._direct, x, y, w)
         if w is not None:  # ragged data: the direct objective on the valid points
             if priors:
                 raise NotImplementedError("masked exact GP with hyperparameter priors")
@@ -72,6 +80,16 @@ class Exact(GPModel):
             return -exact_mll(self.covar_module, self.likelihood, tx, ty, jitter=self.jitter)
         mll = gpytorch.mlls.ExactMarginalLogLikelihood(self.likelihood, self)
         return -mll(self.forward(tx), ty)
+
+    def _direct(self, covar_module, likelihood, x, y, w) -> Tensor:
+        return exact_mll(covar_module, likelihood, x, y, mask=w, jitter=self.jitter)
+
+    def takes_index(self, m: int) -> bool:
+        """The direct objective evaluates a subset of the GPs: ragged data, or up to
+        :data:`DIRECT_MLL_MAX_M` points, without hyperparameter priors."""
+        if any(True for _ in self.named_priors()):
+            return False
+        return self.training_data()[2] is not None or m <= DIRECT_MLL_MAX_M
 
     def _build_posterior(self, tx: Tensor, ty: Tensor) -> None:
         """chol(K + s^2 I) of eq. (9) and w = (K + s^2 I)^-1 y. Where the data only grew since

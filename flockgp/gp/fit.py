@@ -54,12 +54,14 @@ class FitOptions:
       first iteration (no curvature yet) ``lr * min(1, 1 / |g|_1)``, as torch's. A GP stops
       at ``LBFGS_TOLERANCE_GRAD`` or ``LBFGS_TOLERANCE_CHANGE``, or when its line search
       finds no decrease; ``iters`` bounds its iterations and 1.25 ``iters`` its evaluations
-      of the objective (torch's default ``max_eval``).
+      of the objective (torch's default ``max_eval``). Where the kind's objective evaluates
+      a subset of its GPs (:meth:`flockgp.gp.model.GPModel.takes_index`: the exact GP and
+      SGPR), an evaluation computes the GPs still searching alone.
 
     Both optimize objectives that stay defined: the exact GP's Cholesky adds an escalating
     jitter where it fails (:func:`exact_mll`), the sparse kinds' that of gpytorch. A trial
     step at which gpytorch raises (a NaN or not positive definite matrix even with its jitter)
-    counts as failed for every GP of the batch, the one case in which L-BFGS's GPs interact.
+    counts as failed for every GP it evaluated, the one case in which L-BFGS's GPs interact.
 
     Attributes:
         optimizer: ``adam`` or ``lbfgs`` (:class:`Optimizer`).
@@ -99,6 +101,7 @@ def minimize(
     options: FitOptions,
     iters: int,
     batch_shape: tuple[int, ...] = (),
+    subsets: bool = False,
 ) -> float:
     """Minimize ``loss()`` over ``params`` for ``iters`` iterations.
 
@@ -112,6 +115,8 @@ def minimize(
         options: the optimizer and its step size.
         iters: the iterations.
         batch_shape: the problems' batch shape (the GPs' (n, B, d)); () for one problem.
+        subsets: ``loss(index)`` evaluates the problems ``index`` alone (L-BFGS evaluates
+            those still searching, :func:`flockgp.gp.lbfgs.batched_lbfgs`).
 
     Returns:
         The wall time [s].
@@ -130,7 +135,7 @@ def minimize(
         for _ in range(iters):
             opt.step(closure)
     else:
-        batched_lbfgs(params, loss, tuple(batch_shape), options.lr, iters)
+        batched_lbfgs(params, loss, tuple(batch_shape), options.lr, iters, subsets)
     return time.perf_counter() - start
 
 

@@ -33,6 +33,7 @@ def batched_lbfgs(
     batch_shape: tuple[int, ...],
     lr: float,
     iters: int,
+    subsets: bool = False,
 ) -> None:
     """L-BFGS for each of the G = prod(batch_shape) independent problems of ``loss()`` at once.
 
@@ -43,14 +44,21 @@ def batched_lbfgs(
     evaluations per problem (torch's default ``max_eval``). The parameters are left at the
     last accepted iterate.
 
+    The problems converge after different numbers of iterations, and their line searches
+    take different numbers of trial steps, so that most evaluations are of a few problems:
+    with ``subsets``, an evaluation computes the problems still searching alone.
+
     Args:
         params: the parameters, each of shape (*batch_shape, ...).
-        loss: ``loss()`` -> the objectives (*batch_shape,); a linear-algebra error it raises
-            fails the trial step for every problem.
+        loss: ``loss()`` -> the objectives (*batch_shape,); with ``subsets`` also
+            ``loss(index)`` -> the objectives (k,) of the problems ``index`` (k,) (flat over
+            the batch, in order), their gradient that of those problems alone. A
+            linear-algebra error it raises fails the trial step for every problem evaluated.
         batch_shape: the problems' batch shape.
         lr: scales the first trial step of a problem without curvature pairs,
             ``lr * min(1, 1 / |g|_1)``.
         iters: the most iterations.
+        subsets: ``loss`` evaluates subsets of the problems.
 
     Raises:
         ValueError: a parameter without the batch shape leading.
@@ -72,13 +80,17 @@ def batched_lbfgs(
         for p, part in zip(params, x.split(sizes, 1), strict=True):
             p.copy_(part.reshape(p.shape))
 
-    def evaluate(x: Tensor, strict: bool = False) -> tuple[Tensor, Tensor]:
-        """Objectives (G,) and gradients (G, k) at x; inf and 0 where not finite (everywhere
-        when the objective raised, unless ``strict``)."""
+    def evaluate(x: Tensor, which: Tensor | None = None, strict: bool = False):
+        """Objectives (G,) and gradients (G, k) at x of the problems ``which`` (G,) (None:
+        all; every one unless ``subsets``); inf and 0 where not finite, or not evaluated, or
+        everywhere when the objective raised, unless ``strict``."""
         assign(x)
+        index = None
+        if subsets and which is not None and not bool(which.all()):
+            index = which.nonzero().squeeze(1)
         try:
             with torch.enable_grad():
-                value = loss()
+                value = loss() if index is None else loss(index)
                 grads = torch.autograd.grad(value.sum(), params, allow_unused=True)
         except (torch.linalg.LinAlgError, NotPSDError, NanError):
             if strict:
@@ -86,7 +98,10 @@ def batched_lbfgs(
             return x.new_full((g_count,), math.inf), torch.zeros_like(x)
         pairs = zip(params, grads, strict=True)
         g = flat([torch.zeros_like(p) if d is None else d for p, d in pairs])
-        f = value.detach().reshape(g_count).clone()
+        if index is None:
+            f = value.detach().reshape(g_count).clone()
+        else:
+            f = x.new_full((g_count,), math.inf).index_copy_(0, index, value.detach())
         bad = ~torch.isfinite(f) | ~torch.isfinite(g).all(1)
         return f.masked_fill_(bad, math.inf), g.masked_fill_(bad.unsqueeze(1), 0.0)
 
@@ -130,7 +145,7 @@ def batched_lbfgs(
         f_new, g_new, step = f.clone(), g.clone(), torch.zeros_like(t)
         f_lo, g_lo = f.clone(), g.clone()
         for _ in range(LBFGS_LINE_SEARCH_EVALS):
-            ft, gt = evaluate(x + torch.where(searching, t, step).unsqueeze(1) * d)
+            ft, gt = evaluate(x + torch.where(searching, t, step).unsqueeze(1) * d, searching)
             evals += searching
             decrease = ft <= f + c1 * t * slope  # False where not finite
             curvature = (gt * d).sum(1) >= c2 * slope

@@ -75,6 +75,18 @@ def _batched(t: Tensor | None, lead: tuple[int, int]) -> bool:
     return isinstance(t, Tensor) and t.dim() >= 2 and tuple(t.shape[:2]) == lead
 
 
+class _KernelAndLikelihood(torch.nn.Module):
+    """A model's kernel and likelihood as one module whose forward is ``fn``: what
+    :meth:`GPModel.on_subset` swaps the parameters of (not a submodule of the model)."""
+
+    def __init__(self, covar_module, likelihood, fn):
+        super().__init__()
+        self.covar_module, self.likelihood, self.fn = covar_module, likelihood, fn
+
+    def forward(self, *args):
+        return self.fn(self.covar_module, self.likelihood, *args)
+
+
 class GPModel(gpytorch.models.GP):
     """A batch (n, B, d) of independent GPs of one kind (see the module docstring).
 
@@ -412,17 +424,69 @@ class GPModel(gpytorch.models.GP):
             ty: normalized targets (n, B, d, m).
         """
 
-    def objective(self, tx: Tensor, ty: Tensor) -> Tensor:  # pragma: no cover - interface
+    def objective(
+        self, tx: Tensor, ty: Tensor, index: Tensor | None = None
+    ) -> Tensor:  # pragma: no cover - interface
         """The negative objective of each GP, per valid data point.
 
         Args:
             tx: normalized inputs (n, B, d, m, p).
             ty: normalized targets (n, B, d, m).
+            index: the GPs to evaluate (where :meth:`takes_index`), their (agent, member,
+                output) indices, each (k,), as :meth:`take` takes them; None: all.
 
         Returns:
-            (n, B, d), differentiable in :meth:`trainable`.
+            (n, B, d), differentiable in :meth:`trainable`; (k,) for an ``index``.
         """
         raise NotImplementedError
+
+    def takes_index(self, m: int) -> bool:
+        """Whether :meth:`objective` evaluates a subset of the GPs at data width ``m`` (so that
+        L-BFGS evaluates only the GPs still searching). The base: never."""
+        return False
+
+    def take(self, t: Tensor | None, where: tuple[Tensor, ...]) -> Tensor | None:
+        """The rows ``where`` of a tensor of the batch (n, B, d) (its batch dimensions may be
+        broadcast, of size 1).
+
+        Args:
+            t: (n, B, d, ...) or broadcastable to it; None passes through.
+            where: the GPs' (agent, member, output) indices, each (k,)
+                (``torch.unravel_index`` of flat indices).
+
+        Returns:
+            (k, ...), differentiable in ``t``.
+        """
+        if t is None:
+            return None
+        return t.expand(*self.batch_shape, *t.shape[3:])[where]
+
+    def on_subset(self, where: tuple[Tensor, ...], fn, *args) -> Tensor:
+        """``fn(covar_module, likelihood, *args)`` with the kernel's and the likelihood's
+        parameters those of the GPs ``where`` alone (:func:`torch.func.functional_call`):
+        the objective of a subset of the GPs, differentiable in the full parameters.
+
+        Args:
+            where: the GPs' indices, as :meth:`take` takes them.
+            fn: the objective, of the kernel, the likelihood and ``args`` (the GPs' data,
+                already taken).
+            args: its further arguments.
+
+        Returns:
+            What ``fn`` returns, (k,).
+        """
+        both = _KernelAndLikelihood(self.covar_module, self.likelihood, fn)
+        params = {name: self.take(p, where) for name, p in both.named_parameters()}
+        # a kernel's __call__ checks its inputs against its batch shape: (k,) for the call
+        kernels = [k for k in self.covar_module.modules() if isinstance(k, gpytorch.kernels.Kernel)]
+        own = [k._batch_shape for k in kernels]  # each kernel's own (a sum's: of its parts)
+        try:
+            for k in kernels:
+                k.batch_shape = torch.Size(where[0].shape)
+            return torch.func.functional_call(both, params, args)
+        finally:
+            for k, shape in zip(kernels, own, strict=True):
+                k.batch_shape = shape
 
     def trainable(self) -> list[torch.nn.Parameter]:
         """The parameters a fit moves.
@@ -621,11 +685,17 @@ class GPModel(gpytorch.models.GP):
         try:
             with torch.random.fork_rng(devices=devices), torch.enable_grad():
                 torch.manual_seed(seed)
+                subsets = batched and self.takes_index(ty.shape[-1])
                 if batched:  # one objective per GP (L-BFGS runs per GP)
-                    objective = lambda: self.objective(tx, ty)  # noqa: E731
+
+                    def objective(index=None):
+                        if index is None:
+                            return self.objective(tx, ty)
+                        return self.objective(tx, ty, torch.unravel_index(index, shape))
+
                 else:  # pragma: no cover - a kernel with parameters shared over the batch
                     objective, shape = (lambda: self.objective(tx, ty).sum()), ()
-                minimize(params, objective, self.fit_options, iters, shape)
+                minimize(params, objective, self.fit_options, iters, shape, subsets)
         finally:
             self.eval()
 

@@ -166,6 +166,10 @@ def set_optimal_variational(
     strat._clear_cache()
 
 
+def _collapsed(kernel, likelihood, z, x, y, v, w) -> Tensor:
+    return collapsed_bound(kernel, likelihood.noise, z, x, y, v, w)
+
+
 def collapsed_bound(kernel, noise: Tensor, z: Tensor, x: Tensor, y: Tensor, v, w) -> Tensor:
     """Titsias' collapsed bound per valid point.
 
@@ -361,19 +365,29 @@ class SGPR(_Sparse):
         """
         self._new_points(self._place(tx))
 
-    def objective(self, tx, ty):
+    def objective(self, tx, ty, index=None):
         """The negative collapsed bound per valid point.
 
         Args:
             tx: normalized inputs (n, B, d, m, p).
             ty: normalized targets (n, B, d, m).
+            index: the GPs to evaluate, as :meth:`flockgp.gp.model.GPModel.take` takes them;
+                None: all.
 
         Returns:
-            (n, B, d).
+            (n, B, d); (k,) for an ``index``.
         """
         v, w = self.inducing_valid, self.training_data()[2]
+        if index is not None:
+            z, x, y = (self.take(t, index) for t in (self.inducing_points, tx, ty))
+            v, w = self.take(v, index), self.take(w, index)
+            return -self.on_subset(index, _collapsed, z, x, y, v, w)
         noise = self.likelihood.noise
         return -collapsed_bound(self.covar_module, noise, self.inducing_points, tx, ty, v, w)
+
+    def takes_index(self, m: int) -> bool:
+        """The collapsed bound evaluates any subset of the GPs."""
+        return True
 
     def trainable(self):
         """The parameters a fit moves: the likelihood's, the kernel's and the inducing points.

@@ -18,7 +18,7 @@ from flockgp.gp.fit import _GaussianLogLik, batched_lbfgs
 from flockgp.gp.linalg import jittered_cholesky
 from flockgp.layout import agent_major
 
-from .gp_cases import ExactRef
+from .gp_cases import KERNELS, ExactRef, gp_kind, perturb_hyperparameters
 
 DT = torch.float64
 TRUE_LS = (1.5, 3.0)
@@ -213,6 +213,44 @@ def test_lbfgs_fits_noise_only_gps_at_least_as_well_as_adam(m, agents, monkeypat
     assert np.sqrt(np.mean((preds["lbfgs"] - truth) ** 2)) < 2.0 * sp.NOISE_STD
 
 
+@pytest.mark.parametrize("kind", ["exact", "sgpr"])
+@pytest.mark.parametrize("kernel", ["rbf", "matern32", "sum", "periodic"])
+@pytest.mark.parametrize("case", ["full", "ragged"])
+def test_the_objective_of_a_subset_is_those_gps_of_the_whole(kind, kernel, case, request, gen):
+    """objective(tx, ty, index) (what L-BFGS evaluates for the GPs still searching) is the
+    whole batch's objective at those GPs, value and gradient in every trainable parameter
+    (zero at the other GPs), with every GP its own hyperparameters."""
+    if case == "full":
+        data = request.getfixturevalue("data")
+        X, Y, mask, shape = data["X"], data["Y"], None, data["shape"]
+    else:
+        X, Y, mask, _, _ = request.getfixturevalue("ragged")
+        shape = (*X.shape[:2], Y.shape[-1])
+    gpm = gp_kind(kind, KERNELS[kernel], shape, inducing=6)
+    perturb_hyperparameters(gpm.covar_module, gen)
+    gpm.likelihood.noise = 0.02 + 0.05 * torch.rand(*shape, 1, generator=gen, dtype=DT)
+    gpm.set_train_data(X, Y, mask)
+    tx, ty, _ = gpm.training_data()
+    assert gpm.takes_index(ty.shape[-1])
+    flat = torch.tensor([5, 0, 3], dtype=torch.long)  # out of order, not contiguous
+    where = torch.unravel_index(flat, shape)
+    params = gpm.trainable()
+    gpm.train()
+    with torch.enable_grad():
+        whole = gpm.objective(tx, ty)
+        want = torch.autograd.grad(whole[where].sum(), params)
+        part = gpm.objective(tx, ty, where)
+        got = torch.autograd.grad(part.sum(), params)
+    gpm.eval()
+    assert part.shape == (3,)
+    torch.testing.assert_close(part, whole[where].detach(), rtol=1e-12, atol=0)
+    for a, b, p in zip(got, want, params, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12 * float(b.abs().max()))
+        others = torch.ones(shape, dtype=torch.bool)
+        others[where] = False
+        assert bool((a[others] == 0).all()), p.shape
+
+
 def _problems(x):
     """Three independent 2D problems (rows of x (3, 2)): a scaled Rosenbrock, an ill-conditioned
     quadratic with minimum (2, -1), and the quadratic (x - 2)^2 + y^2 that is undefined (NaN)
@@ -224,14 +262,23 @@ def _problems(x):
     return torch.stack((rosen, quad, fence))
 
 
-def test_batched_lbfgs_is_per_problem_and_rejects_undefined_steps():
+@pytest.mark.parametrize("subsets", [False, True], ids=["all", "searching"])
+def test_batched_lbfgs_is_per_problem_and_rejects_undefined_steps(subsets):
     """Each problem of the batch moves as if minimized alone (the others do not enter its
     steps), reaches its own minimum (Rosenbrock: (1, 1); quadratic: (2, -1)), and a problem
     whose objective is NaN past a boundary stays where it is defined, and stops near the
-    boundary (the line search rejects every step past it)."""
+    boundary (the line search rejects every step past it). With ``subsets``, the evaluations
+    after the first that some problem's search ends are of the problems still searching."""
     start = torch.tensor([[-1.2, 1.0], [0.0, 0.0], [0.0, 0.5]], dtype=DT)
     joint = torch.nn.Parameter(start.clone())
-    batched_lbfgs([joint], lambda: _problems(joint), (3,), 1.0, 200)
+    sizes = []
+
+    def loss(index=None):
+        sizes.append(3 if index is None else len(index))
+        return _problems(joint) if index is None else _problems(joint)[index]
+
+    batched_lbfgs([joint], loss, (3,), 1.0, 200, subsets=subsets)
+    assert (min(sizes) < 3) is subsets and min(sizes) >= 1
     np.testing.assert_allclose(joint[0].detach().numpy(), [1.0, 1.0], atol=1e-6)
     np.testing.assert_allclose(joint[1].detach().numpy(), [2.0, -1.0], atol=1e-6)
     fence = joint[2].detach()  # from f = 4.25 to about 1 + y^2 at the boundary x = 1

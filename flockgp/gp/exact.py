@@ -85,8 +85,17 @@ class Exact(GPModel):
         return exact_mll(covar_module, likelihood, x, y, mask=w, jitter=self.jitter)
 
     def takes_index(self, m: int) -> bool:
-        """The direct objective evaluates a subset of the GPs: ragged data, or up to
-        :data:`DIRECT_MLL_MAX_M` points, without hyperparameter priors."""
+        """Whether the objective evaluates a subset of the GPs: the direct one does.
+
+        The direct objective is that of ragged data, or of up to :data:`DIRECT_MLL_MAX_M`
+        points, without hyperparameter priors.
+
+        Args:
+            m: the data width.
+
+        Returns:
+            Whether it does at width ``m``.
+        """
         if any(True for _ in self.named_priors()):
             return False
         return self.training_data()[2] is not None or m <= DIRECT_MLL_MAX_M

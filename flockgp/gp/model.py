@@ -441,13 +441,20 @@ class GPModel(gpytorch.models.GP):
         raise NotImplementedError
 
     def takes_index(self, m: int) -> bool:
-        """Whether :meth:`objective` evaluates a subset of the GPs at data width ``m`` (so that
-        L-BFGS evaluates only the GPs still searching). The base: never."""
+        """Whether :meth:`objective` evaluates a subset of the GPs (``index``).
+
+        L-BFGS then evaluates the GPs still searching alone. The base: never.
+
+        Args:
+            m: the data width.
+
+        Returns:
+            Whether it does at width ``m``.
+        """
         return False
 
     def take(self, t: Tensor | None, where: tuple[Tensor, ...]) -> Tensor | None:
-        """The rows ``where`` of a tensor of the batch (n, B, d) (its batch dimensions may be
-        broadcast, of size 1).
+        """The rows ``where`` of a tensor of the batch (n, B, d), or broadcast to it.
 
         Args:
             t: (n, B, d, ...) or broadcastable to it; None passes through.
@@ -462,9 +469,11 @@ class GPModel(gpytorch.models.GP):
         return t.expand(*self.batch_shape, *t.shape[3:])[where]
 
     def on_subset(self, where: tuple[Tensor, ...], fn, *args) -> Tensor:
-        """``fn(covar_module, likelihood, *args)`` with the kernel's and the likelihood's
-        parameters those of the GPs ``where`` alone (:func:`torch.func.functional_call`):
-        the objective of a subset of the GPs, differentiable in the full parameters.
+        """``fn(covar_module, likelihood, *args)`` for the GPs ``where`` alone.
+
+        The kernel's and the likelihood's parameters are those of the GPs ``where`` for the
+        call (:func:`torch.func.functional_call`): the objective of a subset of the GPs,
+        differentiable in the full parameters.
 
         Args:
             where: the GPs' indices, as :meth:`take` takes them.

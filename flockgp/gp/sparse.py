@@ -386,7 +386,14 @@ class SGPR(_Sparse):
         return -collapsed_bound(self.covar_module, noise, self.inducing_points, tx, ty, v, w)
 
     def takes_index(self, m: int) -> bool:
-        """The collapsed bound evaluates any subset of the GPs."""
+        """Whether the objective evaluates a subset of the GPs: the collapsed bound does.
+
+        Args:
+            m: the data width.
+
+        Returns:
+            True.
+        """
         return True
 
     def trainable(self):

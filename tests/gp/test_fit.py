@@ -10,6 +10,7 @@ import gpytorch
 import numpy as np
 import pytest
 import torch
+from _tiers import quick_sample
 
 from flockgp.artifacts import gp_report
 from flockgp.gp import Exact, FitOptions, GPLearner, exact_mll, make_kernel
@@ -213,9 +214,14 @@ def test_lbfgs_fits_noise_only_gps_at_least_as_well_as_adam(m, agents, monkeypat
     assert np.sqrt(np.mean((preds["lbfgs"] - truth) ** 2)) < 2.0 * sp.NOISE_STD
 
 
-@pytest.mark.parametrize("kind", ["exact", "sgpr"])
-@pytest.mark.parametrize("kernel", ["rbf", "matern32", "sum", "periodic"])
-@pytest.mark.parametrize("case", ["full", "ragged"])
+SUBSET_CASES = [(k, n, c) for k in ("exact", "sgpr") for n in ("rbf", "matern32", "sum", "periodic")
+                for c in ("full", "ragged")]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("kind", "kernel", "case"),
+    quick_sample(SUBSET_CASES, 4, ids=["-".join(c) for c in SUBSET_CASES]),
+)
 def test_the_objective_of_a_subset_is_those_gps_of_the_whole(kind, kernel, case, request, gen):
     """objective(tx, ty, index) (what L-BFGS evaluates for the GPs still searching) is the
     whole batch's objective at those GPs, value and gradient in every trainable parameter

@@ -14,8 +14,9 @@ schedule:            # when the learner samples, switches and refits (Assumption
   sample_every: 0.025  # [s] between measurements, the data set (10)
   update_every: 0.05   # [s] between data switches while new data arrive
   first_update: 0.05   # [s] of the first switch; null: update_every
-  refit_growth: 2.0    # refit hyperparameters (ML) when the data grew by this factor, and on the
-                       # full budget; other switches recompute the posterior only (1.0: always)
+  refit_growth: null   # refit hyperparameters (ML) when the data grew by this factor, and on the
+                       # full budget; other switches recompute the posterior only (1.0: always;
+                       # null: the kind's, 2.0 for the exact GP, 1.0 for sgpr and svgp)
 fit:                 # the hyperparameter fits
   _target_: flockgp.gp.fit.FitOptions
   optimizer: adam    # adam | lbfgs

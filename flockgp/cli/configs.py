@@ -207,7 +207,7 @@ class ScheduleConf:
     sample_every: float = MISSING
     update_every: float = MISSING
     first_update: Optional[float] = MISSING  # noqa: UP045
-    refit_growth: float = MISSING
+    refit_growth: Optional[float] = MISSING  # noqa: UP045
 
 
 @dataclass

@@ -104,7 +104,9 @@ class Schedule:
         update_every: seconds between data switches while new data arrive.
         first_update: seconds of the first switch; None: ``update_every``.
         refit_growth: refit the hyperparameters when the data grew by this factor (1: at every
-            switch); the other switches recompute the posterior only.
+            switch); the other switches recompute the posterior only. None: the kind's
+            (:attr:`flockgp.gp.model.GPModel.refit_growth`: 2 for the exact GP, 1 for the
+            sparse kinds).
 
     Raises:
         ParameterError: naming the field at fault: periods that are not positive, a
@@ -114,7 +116,7 @@ class Schedule:
     sample_every: float = 0.025
     update_every: float = 0.05
     first_update: float | None = 0.05
-    refit_growth: float = 2.0
+    refit_growth: float | None = None
 
     def __post_init__(self):
         self.sample_every = check_positive("sample_every", self.sample_every)
@@ -124,9 +126,10 @@ class Schedule:
         if not (number and 0 <= first < math.inf):
             raise ParameterError("first_update", self.first_update, "must be >= 0 or null")
         self.first_update = float(first)
-        self.refit_growth = check_positive("refit_growth", self.refit_growth)
-        if self.refit_growth < 1.0:
-            raise ParameterError("refit_growth", self.refit_growth, "must be >= 1")
+        if self.refit_growth is not None:
+            self.refit_growth = check_positive("refit_growth", self.refit_growth)
+            if self.refit_growth < 1.0:
+                raise ParameterError("refit_growth", self.refit_growth, "must be >= 1 or null")
 
 
 def _scoped(prefix: str, factory, **kwargs):
@@ -396,6 +399,12 @@ class GPLearner:
             self.sample_times.append(round(float(t), 9))
         return stored
 
+    @property
+    def refit_growth(self) -> float:
+        """The data growth that refits the hyperparameters: the schedule's, else the kind's."""
+        growth = self.schedule.refit_growth
+        return self.model.refit_growth if growth is None else growth
+
     def maybe_switch(self, t: float) -> bool:
         """Switch the data set (and refit where due) if a switch is due at time t.
 
@@ -422,7 +431,7 @@ class GPLearner:
         final = not data.acquiring(t + self.schedule.sample_every)  # the data change no more
         hyper = (
             self._m_fitted == 0
-            or self._m_fitted + new >= self.schedule.refit_growth * self._m_fitted
+            or self._m_fitted + new >= self.refit_growth * self._m_fitted
             or (data.full and not self._fitted_full)
             or (final and not self._fitted_final)
         )

@@ -109,10 +109,11 @@ class GPModel(gpytorch.models.GP):
     """
 
     kind: ClassVar[ModelKind]
+    #: the data growth that refits the hyperparameters where the learner's schedule names none
+    #: (:class:`flockgp.gp.learner.Schedule`)
+    refit_growth: ClassVar[float] = 2.0
     #: the kinds by name, filled as their modules define them (:mod:`flockgp.gp` imports both)
     kinds: ClassVar[dict[ModelKind, type[GPModel]]] = {}
-    #: whether every data switch refits (the sparse kinds' inducing points move with the data)
-    refit_every_switch: ClassVar[bool] = False
     #: the matrices that a fit holds at its peak, in (m, m) (exact) or (M, m + M) (sparse)
     #: matrices per GP: the kernel evaluations and the objective's intermediates that
     #: autograd keeps, and the backward pass's own, with a margin
@@ -424,6 +425,15 @@ class GPModel(gpytorch.models.GP):
             ty: normalized targets (n, B, d, m).
         """
 
+    def switch_data(self, tx: Tensor, ty: Tensor) -> None:
+        """Prepare the kind for new data at a switch without a refit (the base: :meth:`set_data`).
+
+        Args:
+            tx: normalized inputs (n, B, d, m, p).
+            ty: normalized targets (n, B, d, m).
+        """
+        self.set_data(tx, ty)
+
     def objective(
         self, tx: Tensor, ty: Tensor, index: Tensor | None = None
     ) -> Tensor:  # pragma: no cover - interface
@@ -552,8 +562,8 @@ class GPModel(gpytorch.models.GP):
             X: raw GP inputs (n, B, m, p); copied.
             Y: raw targets (n, B, m, d); copied.
             refit: refit the normalization and the hyperparameters, warm-started (always at
-                the first fit, and at every switch for the sparse kinds); else recompute the
-                posterior only.
+                the first fit); else recompute the posterior only, at the last
+                hyperparameters (the sparse kinds' inducing points re-placed on the data).
             mask: (n, B, m), the valid slots of ragged data sets
                 (:class:`flockgp.gp.data.Variance`); every kind then equals itself on the
                 valid points alone, normalization included. None: every slot valid.
@@ -579,12 +589,15 @@ class GPModel(gpytorch.models.GP):
                 self._train = None
                 return
             first = not self.fit_times
-            refit = refit or first or self.refit_every_switch
+            refit = refit or first
             tx, ty = self._set_train(X, Y, mask, normalize=refit)
             if first:
                 rel = (self.noise_std / self.transform.y.scale).square().clamp(1e-3, 0.5)
                 self.likelihood.noise = rel.unsqueeze(-1)
-            self.set_data(tx, ty)
+            if refit:
+                self.set_data(tx, ty)
+            else:
+                self.switch_data(tx, ty)
             if refit and self.fit_members:
                 self._fit_shared(X, Y, mask)
             elif refit:

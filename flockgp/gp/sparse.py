@@ -6,7 +6,13 @@
 - :class:`SVGP`: a whitened variational GP fitted by the ELBO, with q(u) at its closed-form
   optimum (:func:`set_optimal_variational`).
 
-Both move their inducing points with the data, so every switch refits.
+Both place their inducing points on the data at a refit (SGPR then learns them with the
+hyperparameters), and by default refit at every switch (``refit_growth`` 1). Under the exact
+GP's schedule (``gp.schedule.refit_growth=2``: at data doublings,
+:class:`flockgp.gp.learner.Schedule`), a switch between refits keeps each GP's inducing points
+or places new ones on the data, whichever bounds it better (:meth:`_Sparse.switch_data`), and
+rebuilds the posterior in closed form at the last hyperparameters (SGPR's collapsed posterior;
+SVGP's q(u) at its optimum).
 
 Ragged data (a validity mask, :class:`flockgp.gp.data.Variance`): the masked data points carry
 no information (zero rows of K_fu, zero targets), and a GP with c valid points below M keeps
@@ -252,7 +258,9 @@ class _Sparse(GPModel):
     per GP (min(M, m) are used).
     """
 
-    refit_every_switch = True
+    #: every switch refits where the schedule names no growth (the exact GP's doublings moved
+    #: the results of experiment=ablation_gp beyond their seed spread, README)
+    refit_growth: ClassVar[float] = 1.0
     optional_buffers: ClassVar[tuple[str, ...]] = (*GPModel.optional_buffers, "inducing_valid")
     width_state: ClassVar[dict[str, tuple[str, ...]]] = {
         **GPModel.width_state,
@@ -290,6 +298,63 @@ class _Sparse(GPModel):
     def _new_points(self, z: Tensor) -> None:  # pragma: no cover - interface
         """Make the kind's inducing points z (n, B, d, M, p) (and what depends on them)."""
         raise NotImplementedError
+
+    def _use_points(self, z: Tensor, tx: Tensor, ty: Tensor) -> None:  # pragma: no cover
+        """Make z (n, B, d, M, p) the inducing points for the data (and what depends on them)."""
+        raise NotImplementedError
+
+    def set_data(self, tx, ty):
+        """Place new inducing points on the data (:func:`initial_inducing`, or
+        :func:`masked_inducing` for ragged data); SVGP's q(u) at its optimum.
+
+        Args:
+            tx: normalized inputs (n, B, d, m, p).
+            ty: normalized targets (n, B, d, m).
+        """
+        self._use_points(self._place(tx), tx, ty)
+
+    @torch.no_grad()
+    def switch_data(self, tx, ty):
+        """At a switch without a refit, keep each GP's inducing points where they bound the new
+        data better than points placed on it anew.
+
+        For each GP, the collapsed bound (:func:`collapsed_bound`, the ELBO at q(u)'s optimum
+        for SVGP too) at the last hyperparameters, of its current points (learned at the last
+        fit) and of the points :meth:`set_data` would place, over the new data; the higher
+        wins. Where the count min(M, m) changed, the points are placed anew.
+
+        Args:
+            tx: normalized inputs (n, B, d, m, p).
+            ty: normalized targets (n, B, d, m).
+        """
+        z_old, v_old = self.inducing().detach().clone(), self.inducing_valid
+        z_new = self._place(tx)
+        v_new = self.inducing_valid
+        if z_new.shape == z_old.shape:
+            w = self.training_data()[2]
+            ones = torch.ones(z_new.shape[:-1], dtype=z_new.dtype, device=z_new.device)
+            v_old = ones if v_old is None else v_old.to(ones.dtype).expand_as(ones)
+            v_new = ones if v_new is None else v_new.to(ones.dtype).expand_as(ones)
+            old, new = self._bounds(z_old, v_old, tx, ty, w), self._bounds(z_new, v_new, tx, ty, w)
+            keep = old > new  # NaN: placed anew
+            z_new = torch.where(keep[..., None, None], z_old, z_new)
+            valid = torch.where(keep[..., None], v_old, v_new)
+            self.inducing_valid = None if bool((valid == 1).all()) else valid
+        self._use_points(z_new, tx, ty)
+
+    def _bounds(self, z, v, tx, ty, w) -> Tensor:
+        """The collapsed bound of every GP for the inducing points z, v, in chunks of GPs of
+        :data:`flockgp.gp.model.FIT_CHUNK_BYTES` (:meth:`GPModel.on_subset`)."""
+        shape = tuple(self.batch_shape)
+        count = math.prod(shape)
+        per = max(1, count // len(self.chunks(tx.shape[-2])))
+        out = tx.new_empty(count)
+        for start in range(0, count, per):
+            flat = torch.arange(start, min(start + per, count), device=tx.device)
+            where = torch.unravel_index(flat, shape)
+            args = [self.take(t, where) for t in (z, tx, ty, v, w)]
+            out[flat] = self.on_subset(where, _collapsed, *args)
+        return out.reshape(shape)
 
     def _place(self, tx: Tensor) -> Tensor:
         """The inducing points for the normalized training inputs tx, and their validity."""
@@ -354,16 +419,8 @@ class SGPR(_Sparse):
     def _new_points(self, z):
         self.inducing_points = torch.nn.Parameter(z)
 
-    def set_data(self, tx, ty):
-        """Place new inducing points on the data.
-
-        By :func:`initial_inducing`, or :func:`masked_inducing` for ragged data.
-
-        Args:
-            tx: normalized inputs (n, B, d, m, p).
-            ty: normalized targets (n, B, d, m) (unused).
-        """
-        self._new_points(self._place(tx))
+    def _use_points(self, z, tx, ty):
+        self._new_points(z)
 
     def objective(self, tx, ty, index=None):
         """The negative collapsed bound per valid point.
@@ -519,14 +576,8 @@ class SVGP(_Sparse):
             self._new_points(torch.zeros(z.shape, dtype=self.dtype, device=self.device))
         super().resize_to(state)
 
-    def set_data(self, tx, ty):
-        """Place new inducing points on the data and set q(u) to its optimum.
-
-        Args:
-            tx: normalized inputs (n, B, d, m, p).
-            ty: normalized targets (n, B, d, m).
-        """
-        self._new_points(self._place(tx))
+    def _use_points(self, z, tx, ty):
+        self._new_points(z)
         self._optimal(tx, ty)
 
     def _optimal(self, tx, ty):

@@ -25,6 +25,7 @@ from flockgp.gp import (
     Window,
     make_model,
 )
+from flockgp.gp.sparse import collapsed_bound, initial_inducing
 from flockgp.layout import to_agent_major
 
 DT = torch.float64
@@ -188,6 +189,85 @@ def test_finitely_many_switches(budget, update_every, sample_every, gen):
     assert arrays["lengthscale"].shape == (B, n, d, d)
     np.testing.assert_array_equal(arrays["X"], learner.data.X.transpose(0, 1).numpy())
     np.testing.assert_array_equal(arrays["t"], np.asarray(learner.sample_times))
+
+
+def _stream(learner, gen, seconds=10.0, every=0.05):
+    """Feed ``learner`` a measurement every ``every`` s for ``seconds``; yields each time, for
+    the caller to offer a switch."""
+    n, B, d = learner.n, learner.batch, learner.dim
+    for k in range(round(seconds / every)):
+        t = k * every
+        v = torch.randn(n, B, d, generator=gen, dtype=DT)
+        learner.measure(t, torch.stack((torch.zeros_like(v), v), -2), torch.sin(v))
+        yield t
+
+
+@pytest.mark.parametrize(("kind", "every_switch"), [("exact", False), ("sgpr", True),
+                                                    ("svgp", True)])  # fmt: skip
+def test_a_kind_refits_on_its_own_schedule_where_none_is_named(kind, every_switch, gen):
+    """Schedule(refit_growth=None): the exact GP refits at data doublings, the sparse kinds at
+    every switch (GPModel.refit_growth)."""
+    model = CLASSES[kind] if kind == "exact" else functools.partial(CLASSES[kind], inducing=8)
+    schedule = Schedule(update_every=0.1, sample_every=0.05)
+    fit = FitOptions(iters=2, warm_iters=1)
+    learner = GPLearner(model=model, budget=40, fit=fit, seed=0, schedule=schedule).bind(2, 1, 2)
+    assert learner.schedule.refit_growth is None
+    assert learner.refit_growth == (1.0 if every_switch else 2.0)
+    for t in _stream(learner, gen, seconds=5.0):
+        learner.maybe_switch(t)
+    assert learner.switches >= 5
+    assert (len(learner.model.fit_at) == learner.switches) is every_switch
+
+
+@pytest.mark.parametrize("kind", list(CLASSES))
+def test_every_kind_refits_at_data_doublings_not_at_every_switch(kind, gen):
+    """Under refit_growth = 2, whatever the kind: the hyperparameters are fitted when the data
+    doubled since the last fit (or the budget filled), and a switch between refits keeps them.
+    There a sparse GP keeps its inducing points or takes those placed on the new data,
+    whichever has the higher collapsed bound on it (re-placed where their count grew)."""
+    n, B, d, budget = 2, 1, 2, 40
+    model = CLASSES[kind] if kind == "exact" else functools.partial(CLASSES[kind], inducing=8)
+    learner = GPLearner(
+        model=model,
+        budget=budget,
+        schedule=Schedule(update_every=0.1, sample_every=0.05, refit_growth=2.0),
+        fit=FitOptions(iters=3, warm_iters=2),
+        seed=0,
+    ).bind(n, B, d)
+    kept = chose_old = chose_new = 0
+    for t in _stream(learner, gen):  # 10 s
+        model = learner.model
+        hypers = {name: p.detach().clone() for name, p in model.named_parameters()
+                  if "inducing" not in name and "variational" not in name}  # fmt: skip
+        fits = len(model.fit_times)
+        before = None if kind == "exact" or not model.fit_times else model.inducing().detach()
+        if learner.maybe_switch(t) and len(model.fit_times) == fits:
+            kept += 1
+            for name, p in model.named_parameters():
+                if name in hypers:
+                    assert torch.equal(p.detach(), hypers[name]), name
+            if before is not None:
+                tx, ty, _ = model.training_data()
+                placed, got = initial_inducing(tx, 8), model.inducing().detach()
+                if placed.shape != before.shape:
+                    torch.testing.assert_close(got, placed, rtol=0, atol=0)
+                    continue
+                noise = model.likelihood.noise
+                with torch.no_grad():
+                    bounds = [collapsed_bound(model.covar_module, noise, z, tx, ty, None, None)
+                              for z in (before, placed)]  # fmt: skip
+                kept_old = bounds[0] > bounds[1]
+                want = torch.where(kept_old[..., None, None], before, placed)
+                torch.testing.assert_close(got, want, rtol=0, atol=0)
+                chose_old += int(kept_old.sum())
+                chose_new += int((~kept_old).sum())
+    at = learner.model.fit_at
+    assert kept >= 3 and learner.switches == kept + len(at)
+    assert len(at) >= 3 and at[-1] == budget
+    for a, b in zip(at[:-1], at[1:], strict=True):
+        assert b >= 2 * a or b == budget, at
+    if kind != "exact":  # both choices were made
+        assert chose_old > 0 and chose_new > 0, (chose_old, chose_new)
 
 
 def test_measurement_noise_is_seeded():

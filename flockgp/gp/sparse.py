@@ -299,9 +299,9 @@ class _Sparse(GPModel):
         """Make the kind's inducing points z (n, B, d, M, p) (and what depends on them)."""
         raise NotImplementedError
 
-    def _use_points(self, z: Tensor, tx: Tensor, ty: Tensor) -> None:  # pragma: no cover
-        """Make z (n, B, d, M, p) the inducing points for the data (and what depends on them)."""
-        raise NotImplementedError
+    def _use_points(self, z: Tensor, tx: Tensor, ty: Tensor) -> None:
+        """Make z (n, B, d, M, p) the inducing points for the data tx, ty (SVGP: and q(u))."""
+        self._new_points(z)
 
     def set_data(self, tx, ty):
         """Place new inducing points on the data (:func:`initial_inducing`, or
@@ -418,9 +418,6 @@ class SGPR(_Sparse):
 
     def _new_points(self, z):
         self.inducing_points = torch.nn.Parameter(z)
-
-    def _use_points(self, z, tx, ty):
-        self._new_points(z)
 
     def objective(self, tx, ty, index=None):
         """The negative collapsed bound per valid point.

@@ -563,7 +563,7 @@ class GPModel(gpytorch.models.GP):
             Y: raw targets (n, B, m, d); copied.
             refit: refit the normalization and the hyperparameters, warm-started (always at
                 the first fit); else recompute the posterior only, at the last
-                hyperparameters (the sparse kinds' inducing points re-placed on the data).
+                hyperparameters (:meth:`switch_data`).
             mask: (n, B, m), the valid slots of ragged data sets
                 (:class:`flockgp.gp.data.Variance`); every kind then equals itself on the
                 valid points alone, normalization included. None: every slot valid.

@@ -5,10 +5,11 @@
 
 Each module's ``run(size)`` returns rows (:class:`benchmarks.common.Row`); a module whose
 optional extra is missing (``pip install -e ".[bench]"``) or that fails is recorded with its
-error, and the others still run; the exit status is then 1. The README's Performance section
-reproduces ``results.md`` of a ``--size full`` run. ``--merge`` reruns the ``--only`` modules
-into an existing results.json and keeps the other modules' entries as they were measured
-(each entry records when and at what size it ran; results.md names the modules rerun).
+error, and the others still run; the exit status is then 1. The Performance page
+(docs/performance.md) includes ``results.md`` of a ``--size full`` run. ``--merge`` reruns the
+``--only`` modules into an existing results.json and keeps the other modules' entries as they
+were measured (each entry records when and at what size it ran; results.md names the modules
+rerun).
 """
 
 from __future__ import annotations

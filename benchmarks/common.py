@@ -1,7 +1,8 @@
 """What every benchmark shares: the result row, the machine description and the timers.
 
 A benchmark module exposes ``run(size) -> list[Row]``, with ``size`` one of ``"tiny"`` (the
-tests: seconds, numbers meaningless), ``"quick"`` and ``"full"`` (the README's figures).
+tests: seconds, numbers meaningless), ``"quick"`` and ``"full"``
+(the figures of docs/performance.md).
 ``python -m benchmarks`` collects every module's rows into ``benchmarks/results.json`` and
 ``benchmarks/results.md``.
 """

@@ -1,14 +1,14 @@
-"""The README's guarantee tables, recomputed: Theorem 1's radii on the paper's six scenarios.
+"""The guarantee's tables, recomputed: Theorem 1's radii on the paper's six scenarios.
 
 Runs the learning law of every scenario through the public Python API (``flockgp.run.run``) at
 T = 20 s, seed 0, one thread, with the bound's defaults, and once more with ``bound.hull=all``;
-prints JSON lines and the markdown tables the README quotes (README, "The guarantee").
+prints JSON lines and the markdown tables that docs/guarantee.md quotes.
 
     python -m benchmarks.guarantee [--quick] [--kernel matern matern32] [--json out.json]
 
 ``--kernel`` adds the kernel study (Assumption 3): every scenario under each kernel, its
 coverage, radii and late error. ``--quick`` runs T = 5 s, the default Omega only (a smoke test
-of the script, not the README's numbers).
+of the script, not the quoted numbers).
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def _per_rule(rules: dict, fn) -> str:
 
 
 def table(rows: dict) -> str:
-    """The README's table, one row per scenario, each cell srinivas / chowdhury / fiedler."""
+    """The quoted table, one row per scenario, each cell srinivas / chowdhury / fiedler."""
     lines = [
         "| scenario | late \\|(e, delta)\\| | b, eq. (18) | b, Omega of the whole run | b_gain |"
         " b_law17 (fiedler: its ratio to the late error) | max Delta_bar, certified over"

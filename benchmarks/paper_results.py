@@ -1,12 +1,12 @@
-"""The README's result tables, recomputed: the paper's scenarios and the tetrahedron ablations.
+"""The result tables, recomputed: the paper's scenarios and the tetrahedron ablations.
 
 Runs through the public Python API (``flockgp.run.run``) at the defaults (T = 20 s, dt = 1e-3,
 exact GP, RBF, velocity inputs, budget 200, seed 0), one thread, and prints the numbers that
-README.md quotes, as JSON lines and as markdown tables.
+the README and docs/results.md quote, as JSON lines and as markdown tables.
 
     python benchmarks/paper_results.py [--quick] [--unit] [--json out.json]
 
-``--quick`` runs T = 5 s and skips the ablations (a smoke test of the script, not the README);
+``--quick`` runs T = 5 s and skips the ablations (a smoke test of the script);
 ``--unit`` runs the scenarios at the paper's unit gains instead (the ``*_unit`` presets), no
 ablations.
 """

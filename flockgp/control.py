@@ -88,7 +88,7 @@ class FlockingController:
         k_v: velocity-consensus gain (the alignment term), > 0.
         k_e: shape gain on the potential V_k = 1/4 (|z_k|^2 - d_k^2)^2, > 0. The paper uses
             k_v = k_e = 1; at its distances of ~300 that loop is extremely stiff, so the
-            defaults in conf/controller scale k_e ~ 1/d^2 (see README).
+            defaults in conf/controller scale k_e ~ 1/d^2 (docs/results.md).
         prior: f_hat: None or "none" (f_hat = 0), "oracle" (f_hat = f, the plant's
             ``disturbance``), a callable f_hat(q, v) on (B, n, d) tensors, or any prior of
             :mod:`flockgp.priors` (a learned model saved by another run among them).

@@ -1,7 +1,7 @@
 """Unknown per-agent forces f_i(q_i, v_i) of the agents' model, eq. (6), batched.
 
 A disturbance is a sum of terms, given per agent and per axis, so that new ones are written in
-yaml without code:
+yaml without code::
 
     agents:                 # keys are the paper's 1-based agent numbers
       1:
@@ -9,7 +9,8 @@ yaml without code:
         y: [{const: -300}]
 
 Term kinds, each adding to f_{i,axis}; a term's kind is fixed by exactly its own fields (any
-other key, or the keys of two kinds in one term, is refused):
+other key, or the keys of two kinds in one term, is refused)::
+
     {fn: sin|cos, of: <q_x|q_y|q_z|v_x|v_y|v_z>, amp: A, freq: w[, offset: c]}  A*sin(w*s) + c
     {const: c}                                                                   c
     {drag: c}                                                                    -c * v_{i,axis}

@@ -53,8 +53,10 @@ __all__ = [
     "snapshot",
 ]
 
-RECORD = "job.json"  # a run's identity: {"identity", "config", "overrides", "sweep", "started"}
-STALE = ".stale"  # in a sweep dir: the stored jobs of another identity, moved aside
+#: a run's identity file: {"identity", "config", "overrides", "sweep", "started"}
+RECORD = "job.json"
+#: in a sweep dir: the stored jobs of another identity, moved aside
+STALE = ".stale"
 #: what a run writes into its dir (artifacts.write_artifacts, the CLI): a dir holding one of
 #: them holds an earlier run
 ARTIFACTS = (

@@ -18,7 +18,8 @@ __all__ = [
 ]
 
 #: ``threads=auto`` takes every core from this many agent states (n x B) on, one thread
-#: below: OpenMP's threads only pay for themselves on large tensors (README, "Threads").
+#: below: OpenMP's threads only pay for themselves on large tensors (docs/performance.md,
+#: "Threads").
 AUTO_THREADS_MIN_STATES = 65536
 
 

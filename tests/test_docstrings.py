@@ -2,7 +2,7 @@
 flockgp/cli/, which has its own owner) has a docstring with a one-line summary, ``Args:``
 naming each parameter, ``Returns:`` (or ``Yields:``) where it returns a value and ``Raises:``
 naming the ParameterError, NumericalError or ValueError that its own body raises; no docstring
-or comment holds a measured number or history (those live in benchmarks/ and the README).
+or comment holds a measured number or history (those live in benchmarks/, the README and docs/).
 
 Public: the names in a module's ``__all__``; for a class, the methods and properties defined
 in the class itself whose names do not start with an underscore. A class documents its

@@ -1,8 +1,9 @@
-"""The README's commands, recipes and Python snippet run as written, with short horizons.
+"""The commands, recipes and Python snippets of the README and of the documentation's pages
+(docs/*.md) run as written, with short horizons.
 
-Every ``python -m flockgp.run ...`` line of the README's bash blocks is run with
-``sim.T=0.2 figures=false`` appended (a later override wins), except those that need a cluster;
-every python block runs as written.
+Every ``python -m flockgp.run ...`` line of their bash blocks is run with ``sim.T=0.2
+figures=false`` appended (a later override wins), except those that need a cluster; every
+python block runs as written.
 """
 
 from __future__ import annotations
@@ -17,8 +18,14 @@ from pathlib import Path
 import _forkcli as forkcli
 import pytest
 
-README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-BLOCKS = re.findall(r"```(\w+)\n(.*?)```", README, flags=re.S)
+ROOT = Path(__file__).resolve().parents[1]
+README = (ROOT / "README.md").read_text()
+PAGES = {p.relative_to(ROOT).as_posix(): p.read_text() for p in sorted(ROOT.glob("docs/*.md"))}
+BLOCKS = [
+    b
+    for text in (README, *PAGES.values())
+    for b in re.findall(r"```(\w+)\n(.*?)```", text, flags=re.S)
+]
 SHORT = ["sim.T=0.2", "figures=false", "gp.fit.iters=3", "gp.fit.warm_iters=1"]
 
 
@@ -31,17 +38,23 @@ def _commands() -> list[str]:
             # preset of 12-72 jobs (tests/benchmarks/test_ablation.py runs one, narrowed); --help
             skip = ("submitit", "slurm", "ray_cluster", "optuna", "experiment=ablation_", "--help")
             runs = not any(w in line for w in skip)
-            if line.startswith("python -m flockgp.run") and runs:
+            if line.startswith("python -m flockgp.run") and runs and line not in out:
                 out.append(line)
     return out
 
 
 COMMANDS = _commands()
-PYTHON = [body for lang, body in BLOCKS if lang == "python"]
+PYTHON = list(dict.fromkeys(body for lang, body in BLOCKS if lang == "python"))
+README_COMMANDS = [c for c in COMMANDS if c in README]
 
 
 def test_the_readme_has_the_examples_it_promises():
-    assert len(COMMANDS) >= 8 and PYTHON
+    """The README: the main command, a paper scenario, a sweep and a Python example; the pages:
+    every recipe the command line's page promises."""
+    assert len(README_COMMANDS) >= 4 and PYTHON and re.search(r"```python\n", README)
+    assert any("experiment=" in c for c in README_COMMANDS)
+    assert any(" -m " in c for c in README_COMMANDS)
+    assert len(COMMANDS) >= 12
     assert any("experiment=" in c for c in COMMANDS) and any(" -m " in c for c in COMMANDS)
     assert any("disturbance.agents=" in c for c in COMMANDS)
     assert any("graph.shape=" in c for c in COMMANDS)
@@ -50,7 +63,7 @@ def test_the_readme_has_the_examples_it_promises():
 def test_the_python_example_binds_its_shapes_once():
     """The README's first Python example names each shape once: n and d come from the graph,
     B from the run, and nothing passes them again (the learner and the controller bind)."""
-    code = PYTHON[0]
+    code = re.search(r"```python\n(.*?)```", README, flags=re.S).group(1)
     assert "simulate(graph, ctrl, force" in code and "GPLearner(budget=" in code
     for again in ("graph.n", "graph.dim", "sim.batch", "n=", "dim=", "dtype="):
         assert again not in code.replace("henneberg(n=6, dim=3", ""), again
@@ -86,20 +99,32 @@ def test_readme_python_runs(code, tmp_path):
 
 
 def _table_rows(text: str) -> list[str]:
-    """The rows of the benchmark table (the one headed ``| benchmark | case |``)."""
-    lines = text.splitlines()
-    start = lines.index("| benchmark | case | flockgp | peer | ratio | target | met |")
-    rows = []
-    for line in lines[start + 2 :]:
-        if not line.startswith("|"):
-            break
-        rows.append(line)
+    """The rows of every benchmark table (headed ``| benchmark | case |``) of a text."""
+    lines, rows = text.splitlines(), []
+    head = "| benchmark | case | flockgp | peer | ratio | target | met |"
+    for start in (i for i, line in enumerate(lines) if line == head):
+        for line in lines[start + 2 :]:
+            if not line.startswith("|"):
+                break
+            rows.append(line)
     return rows
 
 
-def test_readme_performance_table_is_results_md():
-    """The README's Performance table is benchmarks/results.md's, row for row, but for the
-    scaling curves' points (drawn in scaling.png instead)."""
-    results = (Path(__file__).resolve().parents[1] / "benchmarks" / "results.md").read_text()
-    want = [r for r in _table_rows(results) if not r.startswith("| scaling | ")]
-    assert want and _table_rows(README) == want
+def test_the_readme_quotes_benchmark_rows_as_results_md_has_them():
+    """The README's headline figures are rows of benchmarks/results.md, as written there (the
+    Performance page includes results.md whole, so a rerun updates it)."""
+    results = (ROOT / "benchmarks" / "results.md").read_text()
+    quoted = _table_rows(README)
+    assert quoted and set(quoted) <= set(_table_rows(results)), set(quoted) - set(
+        _table_rows(results)
+    )
+    assert "```{include} ../benchmarks/results.md" in PAGES["docs/performance.md"]
+
+
+@pytest.mark.parametrize("page", sorted(PAGES))
+def test_links_between_pages_name_pages_that_exist(page):
+    """A relative link of a page ([text](other.md#anchor)) names a page of docs/, and an image a
+    file of the repository."""
+    for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", PAGES[page]):
+        if "://" not in target:
+            assert (ROOT / "docs" / target).resolve().exists(), (page, target)

@@ -1,6 +1,6 @@
 # A disturbance of your own, written on the command line, e.g.
 #   python -m flockgp.run graph=custom disturbance=custom 'disturbance.agents={2:{x:[{const:20}]}}'
-# or in a yaml file of this group (see README). With no terms, f = 0.
+# or in a yaml file of this group (docs: the command line). With no terms, f = 0.
 defaults:
   - /schema/disturbance_schema@_here_   # the typed schema of this group (flockgp/cli/configs.py)
   - _self_

@@ -7,7 +7,7 @@
 # The default k_e = 2e-5 is the same law at a length unit of 1 / sqrt(2e-5) = 224.
 # Data: the event-triggered policy (Umlauft and Hirche, TAC 2020), stopped at 15 s (Assumption
 # 2). At these gains the flock's velocities keep changing after the `first` policy's budget is
-# full (5 s), and the 4- and 6-agent flocks then leave their data (README, "The paper's results,
+# full (5 s), and the 4- and 6-agent flocks then leave their data (docs/results.md, "The paper's results,
 # reproduced, at the paper's unit gains": learning only 2-6x better on |delta| there under
 # `first`). The triangles keep `first`, under which they do better.
 defaults:

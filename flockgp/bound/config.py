@@ -66,7 +66,7 @@ class BoundConfig:
             trajectory (only where the force is a function of the GP input alone).
         seed: of the candidate set and the random points.
         max_gps: the most GPs (n B d) the guarantee is computed for: its cost grows with the
-            GPs (README, "The guarantee"), so a larger run skips it, says so in metrics.json
+            GPs (docs/guarantee.md), so a larger run skips it, says so in metrics.json
             and needs ``bound.max_gps`` raised to get it.
 
     Raises:

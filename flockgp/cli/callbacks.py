@@ -24,7 +24,8 @@ from flockgp.study import sweep
 
 __all__ = ["EXIT_OS", "SweepSummary", "snapshot_of"]
 
-EXIT_OS = 4  # an OS error (a full disk, a read-only or forbidden dir): documented in README
+#: the exit status of an OS error: a full disk, a read-only or forbidden dir (docs/cli.md)
+EXIT_OS = 4
 _SNAPSHOTS: dict[Path, rundir.Snapshot] = {}
 
 

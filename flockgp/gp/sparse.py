@@ -259,7 +259,7 @@ class _Sparse(GPModel):
     """
 
     #: every switch refits where the schedule names no growth (the exact GP's doublings moved
-    #: the results of experiment=ablation_gp beyond their seed spread, README)
+    #: the results of experiment=ablation_gp beyond their seed spread, docs/results.md)
     refit_growth: ClassVar[float] = 1.0
     optional_buffers: ClassVar[tuple[str, ...]] = (*GPModel.optional_buffers, "inducing_valid")
     width_state: ClassVar[dict[str, tuple[str, ...]]] = {

@@ -59,6 +59,7 @@ DEFAULT_KEYS = (
     "force_rmse_disturbed",
     "gp.fit_time_s",
 )
+#: the report's column names of the metrics, by their metrics.json key
 LABELS = {
     "velocity_disagreement_final": "late |delta|",
     "shape_error_final": "|e| final",

@@ -45,8 +45,10 @@ __all__ = [
 
 log = logging.getLogger("flockgp")
 
-STATE = "sweep.json"  # in the sweep dir: the job count, the start time, the jobs done then
-THREADS_ENV = "FLOCKGP_THREADS"  # set by a launcher preset: what threads=auto becomes in a job
+#: in the sweep dir: the job count, the start time, the jobs done then
+STATE = "sweep.json"
+#: set by a launcher preset: what threads=auto becomes in a job
+THREADS_ENV = "FLOCKGP_THREADS"
 
 
 def _multirun(config) -> bool:

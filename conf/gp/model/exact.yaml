@@ -5,6 +5,6 @@ defaults:
 _target_: flockgp.gp.exact.Exact
 _partial_: true
 kernel: ${kernel}
-inputs: velocity     # state = p_i = [q_i, v_i] as in the paper | velocity | position (README: ablation)
+inputs: velocity     # state = p_i = [q_i, v_i] as in the paper | velocity | position (docs: results, ablations)
 noise_std: 1.0       # std of the Gaussian measurement noise added to y_i
 jitter: 1.0e-8       # first relative jitter tried when a Cholesky fails

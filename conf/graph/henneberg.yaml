@@ -4,12 +4,12 @@ defaults:
   - /schema/henneberg_schema@_here_   # the typed schema of this group (flockgp/cli/configs.py)
   - _self_
 _target_: flockgp.graphs.henneberg
-n: 6         # small: the law's slowest shape mode slows as the formation grows (README)
-dim: 2
-seed: 0
-scale: 300.0
-spread: 0.3
-speed: 10.0
+n: 6         # agents; small: the law's slowest shape mode slows as the formation grows (docs: choices)
+dim: 2       # 2 or 3
+seed: 0      # of the graph, its shape and its initial state
+scale: 300.0 # neighbours' distance in the target shape
+spread: 0.3  # std of q0 about the shape, x scale
+speed: 10.0  # std of each component of v0
 growth:          # how each new vertex is placed
   _target_: flockgp.graphs.Growth
   jitter: 0.1      # apex jitter (x scale): keeps the shape generic

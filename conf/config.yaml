@@ -15,7 +15,7 @@ defaults:
 
 seed: 0            # seeds the batch perturbations, measurement noise and GP initialisation
 progress: true     # a bar on a terminal; elsewhere (a log, a notebook, a cluster job) a line every 10%
-compare: []        # presets of conf/controller/ run beside `controller`, e.g. [known, nominal]
+compare: [nominal] # presets of conf/controller/ run beside `controller` (the claim: learning vs nominal); [] runs it alone
 objective: lyapunov_normalized_final   # the metrics.json key that main() returns to sweepers
 settle_tol: 1.0e-3 # settling time: first time after which V/V(0) stays below this
 figures: true      # write figures/ (set false in large sweeps)

@@ -23,6 +23,7 @@ import os
 import re
 import signal
 import sys
+import time
 import warnings
 from contextlib import contextmanager
 from functools import partial
@@ -180,6 +181,13 @@ def controller_node(cfg: DictConfig, variant: str | None = None) -> DictConfig:
     return OmegaConf.create(tree).controller
 
 
+def compared(cfg: DictConfig) -> list[str]:
+    """The ``compare`` presets that run beside the main controller: all but one named as the
+    main controller (``controller=nominal`` under the default ``compare: [nominal]`` runs the
+    nominal law once, and a run's variants keep one name each)."""
+    return [str(v) for v in cfg.compare if str(v) != str(cfg.controller.name)]
+
+
 def make_controller(cfg: DictConfig, node: DictConfig, sim: SimConfig, graph, dist):
     """The controller of ``node`` for this run, bound to its batch, dtype and device, with its
     learner built from the gp config."""
@@ -223,11 +231,12 @@ def run_variants(cfg: DictConfig, progress: bool = False, out_dir=None) -> dict[
     twice = sorted({v for v in cfg.compare if list(cfg.compare).count(v) > 1})
     if twice:
         raise ConfigError("compare", list(cfg.compare), f"lists {twice[0]!r} twice")
-    nodes = {None: cfg.controller, **{v: controller_node(cfg, v) for v in cfg.compare}}
+    others = compared(cfg)
+    nodes = {None: cfg.controller, **{v: controller_node(cfg, v) for v in others}}
     ctrls = {v: make_controller(cfg, node, sim, graph, dist) for v, node in nodes.items()}
     names = [c.name for c in ctrls.values()]
     for variant, ctrl in list(ctrls.items())[1:]:
-        if names.count(ctrl.name) > 1:
+        if names.count(ctrl.name) > 1:  # e.g. a main controller named from its model
             raise ConfigError("compare", variant, f"names the controller {ctrl.name!r} twice")
     for ctrl in ctrls.values():
         if bound is not None and ctrl.learner is not None:
@@ -241,7 +250,8 @@ def run_variants(cfg: DictConfig, progress: bool = False, out_dir=None) -> dict[
     with config_group("sim"):
         runtime.check_recording(sim, graph.n, len(ctrls))
     threads = runtime.apply_threads(cfg.get("threads", "auto"), graph.n * sim.batch)
-    log.info(start_line(f"{label(cfg, graph, dist.name)}; {threads} thread(s)", out_dir))
+    title = label(cfg, graph, dist.name, compare=others)
+    log.info(start_line(f"{title}; {threads} thread(s)", out_dir))
     runs: dict[str, VariantRun] = {}
     for ctrl in ctrls.values():
         res = simulate(graph, ctrl, dist, sim, seed=int(cfg.seed), progress=progress)
@@ -266,6 +276,7 @@ def run_variants(cfg: DictConfig, progress: bool = False, out_dir=None) -> dict[
 def run_config(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
     """Run the configured controller and its ``compare`` variants; write the artifacts to
     ``out_dir`` when given. Returns the metrics (each variant's under ``compare``)."""
+    started = time.perf_counter()
     viz = _build(cfg.viz, "viz") if cfg.get("viz") is not None else None
     with config_group("viz"):
         viz = viz and viz.check_run(cfg.sim.batch)
@@ -273,11 +284,12 @@ def run_config(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
     if out_dir is not None:
         first = next(iter(runs.values()))
         graph, dist = first.result.framework, first.metrics["disturbance"]
+        others = list(runs)[1:]  # the variants that ran
         title = {
-            name: label(cfg, graph, dist, run.controller.learner is not None)
+            name: label(cfg, graph, dist, run.controller.learner is not None, compare=others)
             for name, run in runs.items()
         }
-        title["compare"] = label(cfg, graph, dist)
+        title["compare"] = label(cfg, graph, dist, compare=others)
         fmt = cfg.get("figure_format", "png")
         finish = None
         if viz is not None and viz.animate:  # matplotlib only where an animation is drawn
@@ -293,7 +305,7 @@ def run_config(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
             out_dir, runs, figures=bool(cfg.figures), title=title, figure_format=fmt, finish=finish
         )
     metrics = combined_metrics(runs)
-    log.info(end_line(metrics, out_dir))
+    log.info(end_line(metrics, out_dir, elapsed=time.perf_counter() - started))
     return metrics
 
 
@@ -490,11 +502,9 @@ def main() -> None:
     says so in one line (:func:`composition_error`), unless ``HYDRA_FULL_ERROR=1`` asks for
     Hydra's traceback."""
     if any(a in ("--help", "-h") for a in sys.argv[1:]):
-        from flockgp.cli.help import help_text
+        from flockgp.cli.help import defaults, help_text
 
-        cfg = compose()
-        cfg.controller.learner = "\\${gp}" if cfg.controller.get("learner") is not None else None
-        print(help_text(OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)))
+        print(help_text(defaults(compose())))
         return
     if os.environ.get("HYDRA_FULL_ERROR") == "1":
         _app()

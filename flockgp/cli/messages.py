@@ -6,7 +6,7 @@ The app logs them to the ``flockgp`` logger, which the CLI sends to stderr and r
 
 from __future__ import annotations
 
-__all__ = ["end_line", "label", "start_line"]
+__all__ = ["RATIOS", "end_line", "label", "start_line"]
 
 
 def start_line(label: str, out_dir) -> str:
@@ -15,8 +15,34 @@ def start_line(label: str, out_dir) -> str:
     return f"start: {label}{where}"
 
 
-def end_line(metrics: dict, out_dir) -> str:
-    """The line a run ends with: each variant's headline numbers, and where the artifacts are."""
+#: the headline numbers by which the main run is compared with the nominal law: (label, key)
+RATIOS = (("|delta|", "velocity_disagreement_final"), ("drift", "mean_velocity_drift"))
+
+
+def _ratios(main: dict, nominal: dict) -> str:
+    """``|delta| 321x lower, drift 17x lower``: nominal's over the main run's (or the inverse,
+    ``higher``, where the main run's is the larger), where both runs ended ok."""
+    if main.get("status", "ok") != "ok" or nominal.get("status", "ok") != "ok":
+        return ""
+    out = []
+    for name, key in RATIOS:
+        a, b = main.get(key), nominal.get(key)
+        if a is not None and b is not None and a > 0:
+            r = b / a
+            out.append(f"{name} {r:.3g}x lower" if r >= 1 else f"{name} {1 / r:.3g}x higher")
+    return ", ".join(out)
+
+
+def end_line(metrics: dict, out_dir, elapsed: float | None = None) -> str:
+    """The line a run ends with: each variant's headline numbers, the main run against the
+    nominal law where it ran beside it, and where the artifacts are.
+
+    Args:
+        metrics: the run's metrics (each variant's under ``compare``).
+        out_dir: the run directory (None: none written).
+        elapsed: seconds the whole run took (fits, figures, animation and bound included);
+            None: the variants' loops alone (their ``wall_time_s``).
+    """
     runs = [(metrics["controller"], metrics), *metrics.get("compare", {}).items()]
     parts = []
     for name, m in runs:
@@ -29,22 +55,29 @@ def end_line(metrics: dict, out_dir) -> str:
         if m.get("status", "ok") != "ok":
             text += f" ({m['status']})"
         parts.append(text)
-    wall = sum(m.get("wall_time_s") or 0.0 for _, m in runs)
+    nominal = metrics.get("compare", {}).get("nominal")
+    if nominal is not None and metrics["controller"] != "nominal":
+        vs = _ratios(metrics, nominal)
+        if vs:
+            parts.append(f"{metrics['controller']} vs nominal: {vs}")
+    wall = elapsed if elapsed is not None else sum(m.get("wall_time_s") or 0.0 for _, m in runs)
     where = f"; artifacts in {out_dir}" if out_dir is not None else ""
     return f"done in {wall:.1f} s: " + " | ".join(parts) + where
 
 
-def label(cfg, graph, disturbance: str, learns: bool | None = None) -> str:
+def label(cfg, graph, disturbance: str, learns: bool | None = None, compare=None) -> str:
     """What a run is, in one line: scenario, controllers, the GP setting (where ``learns``;
-    None: where any variant learns), sizes and horizon."""
-    ctrl = f"{cfg.controller.name}" + (f" vs {', '.join(cfg.compare)}" if cfg.compare else "")
+    None: where any variant learns), sizes and horizon; ``compare``: the variants that run
+    beside the main controller (None: ``cfg.compare``)."""
+    others = list(cfg.compare if compare is None else compare)
+    ctrl = f"{cfg.controller.name}" + (f" vs {', '.join(others)}" if others else "")
     kernel = str(cfg.kernel._target_).rsplit(".", 1)[-1].rstrip("_")
     if "nu" in cfg.kernel:
         kernel += f" {cfg.kernel.nu}"
     kind = str(cfg.gp.model._target_).rsplit(".", 1)[-1].lower()
     gp = f"; {kernel} kernel, {kind} GP, budget {cfg.gp.budget}"
     if learns is None:
-        learns = cfg.controller.get("learner") is not None or "learning" in cfg.compare
+        learns = cfg.controller.get("learner") is not None or "learning" in others
     return (
         f"graph {graph.name}, disturbance {disturbance}: {ctrl}{gp if learns else ''}; "
         f"n = {graph.n}, d = {graph.dim}, B = {cfg.sim.batch}, T = {float(cfg.sim.T):g} s"

@@ -125,7 +125,6 @@ CASES += [
 ]
 CASES += [pytest.param(["compare=[bogus]"], "compare", id="compare-bogus"),
           pytest.param(["compare=nominal"], "compare", id="compare-string"),
-          pytest.param(["controller=nominal", "compare=[nominal]"], "compare", id="compare-dup"),
           pytest.param(["seed=abc"], "seed", id="seed-abc"),
           pytest.param(["seed=1.5"], "seed", id="seed-float"),
           pytest.param(["sim.T=0.3", "sim.dt=0.2"], "sim.T", id="T-not-whole-steps"),

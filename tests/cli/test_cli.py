@@ -4,6 +4,7 @@ from a server that has imported it, tests/_forkcli.py; the default run in a fres
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -345,6 +346,18 @@ def test_a_run_says_what_it_does_and_where(tmp_path):
     assert "1 thread(s)" in lines[0] and str(run_dir) in lines[0]
     assert lines[-1].startswith("flockgp: done in ") and "|delta|" in lines[-1]
     assert str(run_dir) in lines[-1]
+    # the default compares with the nominal law: its numbers and the ratios, nominal's over
+    # learning's, as metrics.json has them
+    assert "learning vs nominal" in lines[0] and "| nominal: |e| " in lines[-1]
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    nominal = metrics["compare"]["nominal"]
+    for name, key in (("|delta|", "velocity_disagreement_final"), ("drift", "mean_velocity_drift")):
+        ratio = nominal[key] / metrics[key]
+        text = f"{ratio:.3g}x lower" if ratio >= 1 else f"{1 / ratio:.3g}x higher"
+        assert f"{name} {text}" in lines[-1], name
+    # the done line's time is the whole run's: both loops and the rest
+    done = float(re.match(r"flockgp: done in ([\d.]+) s", lines[-1]).group(1))
+    assert done >= metrics["wall_time_s"] + nominal["wall_time_s"] - 0.05
     log = (run_dir / "run.log").read_text()
     assert "start: graph triangle, disturbance cohesion" in log and "done in " in log
     metrics = json.loads((run_dir / "metrics.json").read_text())
@@ -359,11 +372,19 @@ def test_help_lists_groups_options_and_keys(tmp_path):
     expected = ["graph (default: tetra)", "controller (default: learning)", "known", "svgp"]
     expected += ["gp.budget = 200:", "controller.k_v = 1.0:", "sim.dt = 0.001:", "threads = auto:"]
     expected += ["gp.schedule.sample_every = 0.025:", "gp.fit.iters = 100:", "gp.fit.optimizer"]
-    expected += ["gp/model (default: exact):", "gp.model.noise_std = 1.0:", "gp.model.inducing:"]
-    expected += ["gp/data (default: first):", "graph.growth.jitter:", "figures = true:"]
+    expected += ["gp/model (default: exact):", "gp.model.noise_std = 1.0:"]
+    expected += ["gp/data (default: first):", "figures = true:"]
+    # a key that only some options have, with that option's value
+    expected += ["gp.model.inducing = 50 (sgpr):", "graph.growth.jitter = 0.1 (henneberg):"]
+    expected += ["graph.n = 6 (henneberg):", "graph.dim = 3:", "graph.seed = 0 (henneberg):"]
+    expected += ["gp.data.threshold = 2.0 (variance):", "viz.view = follow:"]
+    # the disturbance's default resolved, and its terms usable without disturbance=custom
+    expected += ["disturbance (default: the graph's own: tetra under graph=tetra)"]
+    expected += ["no disturbance=custom needed", "disturbance.agents = "]
     for text in expected:
         assert text in proc.stdout, text
     assert "_schema" not in proc.stdout  # the schemas are no options
+    assert "${graph}" not in proc.stdout and "experiment.graph" not in proc.stdout
     for old in ("gp.sample_every", "gp.iters", "gp.inputs", "gp.noise_std", "graph.jitter"):
         assert f"{old} " not in proc.stdout and f"{old}:" not in proc.stdout, old
 

@@ -79,7 +79,7 @@ def test_defaults():
     assert cfg.sim.T == 20.0 and cfg.sim.dt == 1e-3
     assert cfg.controller.prior == "none"
     assert cfg.controller.learner == cfg.gp  # learning.yaml: learner: ${gp}
-    assert list(cfg.compare) == []
+    assert list(cfg.compare) == ["nominal"]  # the claim: learning beside the nominal law
     OmegaConf.to_container(cfg, resolve=True)  # every interpolation resolves
 
 

@@ -18,6 +18,7 @@ import pytest
 import torch
 from _helpers import refusal
 
+from flockgp.cli.app import compared
 from flockgp.control import FlockingController, closed_loop
 from flockgp.layout import agent_major, from_agent_major, to_agent_major
 from flockgp.run import ConfigError, compose, run_variants
@@ -239,3 +240,18 @@ def test_sampling_faster_than_the_step_is_said(caplog):
     with caplog.at_level("WARNING", logger="flockgp"):
         run_variants(compose(["graph=triangle", "sim.T=0.1", "gp.schedule.sample_every=1e-4"]))
     assert "gp.schedule.sample_every=0.0001 is shorter than sim.dt=0.001" in caplog.text
+
+
+@pytest.mark.parametrize(
+    ("overrides", "want"),
+    [
+        (["controller=learning"], ["nominal"]),  # the default compare
+        (["controller=nominal"], []),  # the same law as the main controller: once
+        (["controller=known", "compare=[known,nominal]"], ["nominal"]),
+        (["controller=oracle", "compare=[known]"], ["known"]),  # the same law, another name
+        (["controller.name=nominal", "compare=[nominal]"], []),  # one name, one variant
+        (["compare=[]"], []),
+    ],
+)
+def test_a_compare_preset_named_as_the_main_controller_is_left_out(overrides, want):
+    assert compared(compose(overrides)) == want

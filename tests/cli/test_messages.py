@@ -1,0 +1,46 @@
+"""A run's end line (flockgp.cli.messages.end_line): the comparison with the nominal law."""
+
+from __future__ import annotations
+
+import pytest
+
+from flockgp.cli.messages import end_line
+
+
+def _metrics(delta: float, drift: float, status: str = "ok", wall: float = 1.0) -> dict:
+    return {
+        "shape_error_final": 1.0,
+        "velocity_disagreement_final": delta,
+        "mean_velocity_drift": drift,
+        "status": status,
+        "wall_time_s": wall,
+    }
+
+
+@pytest.mark.parametrize(
+    ("learning", "nominal", "want"),
+    [
+        ((0.2, 10.0), (66.0, 170.0), "learning vs nominal: |delta| 330x lower, drift 17x lower"),
+        ((2.0, 10.0), (1.0, 5.0), "learning vs nominal: |delta| 2x higher, drift 2x higher"),
+    ],
+)
+def test_the_end_line_compares_the_main_run_with_the_nominal_law(learning, nominal, want):
+    metrics = {"controller": "learning", **_metrics(*learning)}
+    metrics["compare"] = {"nominal": _metrics(*nominal)}
+    line = end_line(metrics, "out", elapsed=12.34)
+    assert line.startswith("done in 12.3 s: learning: ") and want in line
+    assert line.endswith("; artifacts in out")
+
+
+@pytest.mark.parametrize("where", ["main", "nominal"])
+def test_no_ratio_where_a_run_did_not_end_ok(where):
+    metrics = {"controller": "learning", **_metrics(0.2, 10.0, "diverged" * (where == "main"))}
+    metrics["compare"] = {"nominal": _metrics(66.0, 170.0, "diverged" * (where == "nominal"))}
+    assert " vs nominal" not in end_line(metrics, None)
+
+
+def test_without_elapsed_the_end_line_counts_the_loops():
+    metrics = {"controller": "nominal", **_metrics(1.0, 1.0, wall=2.0)}
+    metrics["compare"] = {"known": _metrics(1.0, 1.0, wall=3.0)}
+    line = end_line(metrics, None)
+    assert line.startswith("done in 5.0 s: nominal: ") and " vs " not in line

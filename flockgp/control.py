@@ -94,8 +94,8 @@ class FlockingController:
             :mod:`flockgp.priors` (a learned model saved by another run among them).
         learner: a :class:`flockgp.gp.GPLearner` whose posterior mean is mu, or None.
         disturbance: the plant's force (needed by the oracle only).
-        name: label in results and figures; default from the model (learning, nominal,
-            oracle, prior).
+        name: label in results and figures; default from the model: learning, nominal, known
+            (the oracle prior: the paper's "known model"), prior.
 
     The states' batch size, dtype and device bind once, when a run starts (:meth:`bind`,
     which :func:`flockgp.simulate.simulate` calls), and with them the learner's shapes.
@@ -136,7 +136,7 @@ class FlockingController:
                 if learner is not None
                 else "nominal"
                 if self.prior is None
-                else ("oracle" if isinstance(self.prior, Oracle) else "prior")
+                else ("known" if isinstance(self.prior, Oracle) else "prior")
             )
         if not isinstance(name, str) or not CONTROLLER_NAME.fullmatch(name) or name == "..":
             raise ParameterError(

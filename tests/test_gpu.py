@@ -32,14 +32,14 @@ def _run(device: str, dtype: str, overrides: list[str]):
 @pytest.mark.parametrize(
     "overrides",
     [
-        ["graph=tetra", "controller=nominal", "compare=[oracle,known]"],
+        ["graph=tetra", "controller=nominal", "compare=[known]"],
         ["graph=tetra", "controller=learning", "gp=exact", "compare=[]"],
         ["graph=triangle", "disturbance=alignment", "controller=learning", "gp=sgpr",
          "sim.batch=3", "compare=[]"],
         ["graph=triangle", "disturbance=alignment", "controller=learning", "gp=svgp",
          "sim.batch=3", "compare=[]"],
     ],
-    ids=["nominal+oracle+known", "exact", "sgpr-batch3", "svgp-batch3"],
+    ids=["nominal+known", "exact", "sgpr-batch3", "svgp-batch3"],
 )  # fmt: skip
 def test_cuda_trajectory_equals_cpu(overrides, dtype):
     cpu, gpu = _run("cpu", dtype, overrides), _run("cuda", dtype, overrides)

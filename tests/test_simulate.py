@@ -185,7 +185,7 @@ def test_recorded_signals(name, prior):
         np.testing.assert_allclose(res.u.numpy(), fb, rtol=1e-10, atol=1e-8)
         assert float(res.f_pred.abs().max()) == 0.0
     assert float(res.f_std.abs().max()) == 0.0
-    assert res.controller == ("oracle" if prior == "oracle" else "nominal")
+    assert res.controller == ("known" if prior == "oracle" else "nominal")
     assert res.steps == 300 and res.steps_per_s > 0
     assert res.status == "ok" and res.stopped_at is None and res.error is None
 

@@ -1,5 +1,7 @@
-# The oracle under the name of the paper's figures, "known model" (f_hat = f).
+# The nominal law with the known model (the paper's figures' "known model"): f_hat = f, the plant's
+# own disturbance (the oracle prior), which cancels the force exactly.
 defaults:
-  - oracle
+  - nominal
   - _self_
 name: known
+prior: oracle

@@ -37,7 +37,6 @@ AXES = "xyz"
 VARIANT_STYLE = {
     "learning": ("tab:blue", "-"),
     "known": ("tab:green", ":"),
-    "oracle": ("tab:green", ":"),
     "nominal": ("tab:red", "--"),
 }
 #: above this many agents, paths are thin and agents are not listed in the legend

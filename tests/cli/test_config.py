@@ -188,7 +188,6 @@ def _check_controller(ctrl, node, sim, graph, dist):
 #: what each controller preset is: (prior, has a learner)
 CONTROLLERS = {
     "nominal": ("none", False),
-    "oracle": ("oracle", False),
     "known": ("oracle", False),
     "learning": ("none", True),
 }

@@ -75,12 +75,12 @@ def test_u_agrees_across_field_call_and_recorder(preset_runs, name):
 
 
 def _plant(runs):
-    oracle = runs["oracle"].controller.prior
+    oracle = runs["known"].controller.prior
     return oracle.disturbance
 
 
 def test_oracle_is_bound_to_the_plant(preset_runs):
-    oracle = preset_runs["oracle"].controller
+    oracle = preset_runs["known"].controller
     other = type(oracle.prior.disturbance)(oracle.prior.disturbance.spec, name="copy")
     with pytest.raises(ValueError, match="not the plant's"):
         closed_loop(oracle, other)
@@ -102,7 +102,7 @@ def test_callable_prior_equal_to_the_force_is_the_oracle():
     a, b = simulate(graph, oracle, dist, sim), simulate(graph, user, dist, sim)
     torch.testing.assert_close(b.q, a.q, rtol=1e-12, atol=1e-9)
     torch.testing.assert_close(b.f_pred, a.f_true, rtol=1e-12, atol=1e-9)
-    assert user.name == "prior" and oracle.name == "oracle"
+    assert user.name == "prior" and oracle.name == "known"
     assert user.batch == oracle.batch == 3  # bound to the run's batch
 
 
@@ -248,7 +248,7 @@ def test_sampling_faster_than_the_step_is_said(caplog):
         (["controller=learning"], ["nominal"]),  # the default compare
         (["controller=nominal"], []),  # the same law as the main controller: once
         (["controller=known", "compare=[known,nominal]"], ["nominal"]),
-        (["controller=oracle", "compare=[known]"], ["known"]),  # the same law, another name
+        (["controller=known", "controller.name=oracle", "compare=[known]"], ["known"]),
         (["controller.name=nominal", "compare=[nominal]"], []),  # one name, one variant
         (["compare=[]"], []),
     ],

@@ -269,7 +269,9 @@ def test_controller_names():
     dist = Disturbance({1: {"x": [{"const": 1.0}]}})
     assert FlockingController(graph=fw).name == "nominal"
     assert FlockingController(graph=fw, prior="none").name == "nominal"
-    assert FlockingController(graph=fw, prior="oracle", disturbance=dist).name == "known"  # the paper's "known model"
+    assert (
+        FlockingController(graph=fw, prior="oracle", disturbance=dist).name == "known"
+    )  # the paper's "known model"
     assert FlockingController(graph=fw, name="x").name == "x"
     learner = GPLearner()
     ctrl = FlockingController(graph=fw, learner=learner)

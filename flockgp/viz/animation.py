@@ -28,7 +28,7 @@ from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
 from flockgp.artifacts import atomic_write, trajectory_arrays
 from flockgp.errors import ParameterError, check_choice, check_count, check_positive
-from flockgp.viz.figures import align_shape
+from flockgp.viz.figures import LENGTH, align_shape
 from flockgp.viz.settings import AnimationFormat, View, animation_format, ffmpeg_path, frame_indices
 
 __all__ = ["animate", "trajectory_view", "write_run_animation"]
@@ -155,7 +155,7 @@ class _Panel:
         ax.set_title(name, fontsize=9, pad=12 if centred else 2)
         _legend(ax, self.sv, self.sf if np.any(self.f != 0) else None, self.model)
         for c in AXES[: self.dim]:
-            label = f"{c} - {c}_bar" if centred else f"{c} (position)"
+            label = f"{c} - {c}_bar [{LENGTH}]" if centred else f"{c} [{LENGTH}]"
             getattr(ax, f"set_{c}label")(label, fontsize=7, labelpad=-4)
         ax.tick_params(labelsize=6, pad=-1)
         if self.dim == 2:

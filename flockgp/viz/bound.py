@@ -34,6 +34,7 @@ def bound_figure(
     b_gain: Mapping[str, float] | None = None,
     b_law17: Mapping[str, float] | None = None,
     t_switch: float | None = None,
+    holds: Mapping[str, bool | None] | None = None,
     title: str = "",
 ) -> Figure:
     """|(e, delta)| against b over time (log y).
@@ -48,6 +49,9 @@ def bound_figure(
         b_gain: the gain-aware radius per rule (dashed lines), optional.
         b_law17: the bound proven for law (17) per rule (dash-dot lines), optional.
         t_switch: the last data switch (a grey vertical line), optional.
+        holds: whether the late |(e, delta)| lies inside each radius, by
+            ``"b_<rule>"``, ``"gain_<rule>"``, ``"law17_<rule>"``; a radius that fails is
+            marked "FAILS" in the legend and drawn thicker. None: not marked.
         title: the run's title, below the figure's heading.
 
     Returns:
@@ -70,20 +74,27 @@ def bound_figure(
             label=f"batch min-max ({err.shape[1]})",
         )
     ax.plot(t, err[:, 0].clip(floor), color="k", lw=1.2, label="|(e, delta)|")
+    holds = holds or {}
     for rule, value in b_per_rule.items():
         color = RULE_COLOR.get(rule, "tab:blue")
-        b = _scalar(value)
-        if b is not None and np.isfinite(b):
-            ax.axhline(b, color=color, lw=1.2, label=f"b, {rule}: {b:.3g}")
-        g = _scalar((b_gain or {}).get(rule))
-        if g is not None and np.isfinite(g):
-            ax.axhline(g, color=color, lw=1.0, ls="--", label=f"gain-aware, {rule}: {g:.3g}")
-        p = _scalar((b_law17 or {}).get(rule))
-        if p is not None and np.isfinite(p):
-            ax.axhline(p, color=color, lw=1.4, ls="-.", label=f"law (17), {rule}: {p:.3g}")
+        radii = [
+            ("b", "b", value, "-", 1.2),
+            ("gain", "gain-aware", (b_gain or {}).get(rule), "--", 1.0),
+            ("law17", "law (17)", (b_law17 or {}).get(rule), "-.", 1.4),
+        ]
+        for key, name, radius, ls, lw in radii:
+            r = _scalar(radius)
+            if r is None or not np.isfinite(r):
+                continue
+            fails = holds.get(f"{key}_{rule}") is False
+            label = f"{name}, {rule}: {r:.3g}" + (" FAILS" if fails else "")
+            ax.axhline(r, color=color, lw=lw * (2 if fails else 1), ls=ls, label=label)
         te = t_eps.get(rule) if isinstance(t_eps, Mapping) else None
-        if te is not None:
-            ax.axvline(te, color=color, lw=0.9, ls=":")
+        if te is not None:  # slightly apart, so that equal times stay visible
+            shift = 0.004 * (t[-1] - t[0]) * list(b_per_rule).index(rule)
+            ax.axvline(
+                te + shift, color=color, lw=0.9, ls=":", label=f"T_epsilon, {rule}: {te:.3g} s"
+            )
     if t_eps is not None and not isinstance(t_eps, Mapping):
         ax.axvline(float(t_eps), color="k", lw=0.9, ls=":", label="T_epsilon")
     if t_switch is not None:
@@ -93,7 +104,8 @@ def bound_figure(
     ax.set_ylabel("|(e, delta)|")
     head = (
         "|(e, delta)| against the paper's b (solid), its gain-aware radius (dashed)\n"
-        "and the bound proven for law (17) (dash-dot); dotted: T_epsilon"
+        "and the bound proven for law (17) (dash-dot); dotted: T_epsilon; FAILS: the late\n"
+        "|(e, delta)| (the second half after the last switch) exceeds that radius"
     )
     ax.set_title(head + ("\n" + title.replace("; ", "\n", 1) if title else ""), fontsize=9)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
@@ -121,5 +133,16 @@ def report_figure(metrics: dict, arrays: dict, title: str = "") -> Figure:
         b_gain={r: arrays[f"b_gain_{r}"] for r in rules if f"b_gain_{r}" in arrays},
         b_law17={r: arrays[f"b_law17_{r}"] for r in rules if f"b_law17_{r}" in arrays},
         t_switch=metrics["last_switch_time"],
+        holds=_holds(rules),
         title=title,
     )
+
+
+def _holds(rules: Mapping[str, dict]) -> dict[str, bool | None]:
+    """Whether each radius of each rule holds, as :func:`bound_figure` takes it."""
+    out: dict[str, bool | None] = {}
+    for rule, v in rules.items():
+        out[f"b_{rule}"] = v.get("bound_holds")
+        out[f"gain_{rule}"] = v.get("bound_holds_gain_aware")
+        out[f"law17_{rule}"] = (v.get("law17") or {}).get("holds")
+    return out

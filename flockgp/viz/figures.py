@@ -22,6 +22,9 @@ from matplotlib.lines import Line2D
 from flockgp.metrics import series
 
 __all__ = [
+    "ACCELERATION",
+    "LENGTH",
+    "SPEED",
     "VARIANT_STYLE",
     "align_shape",
     "compare_figures",
@@ -33,6 +36,9 @@ __all__ = [
 ]
 
 AXES = "xyz"
+#: the units of the axes: the scenario's length unit (the paper gives its distances, ~300,
+#: without a unit) and seconds
+LENGTH, SPEED, ACCELERATION = "length", "length/s", "length/s^2"
 #: colour and line style of each controller variant, the same in every figure
 VARIANT_STYLE = {
     "learning": ("tab:blue", "-"),
@@ -109,7 +115,7 @@ def trajectory_axes(ax, res, title: str | None = None, member: int = 0, limits=N
             ax.plot(*np.stack([tgt[i], tgt[j]]).T, color="0.55", lw=1.4, ls="--", zorder=5)
         handles.append(Line2D([], [], color="0.55", lw=1.4, ls="--", label="desired shape"))
     for axis, name in zip(("x", "y", "z")[:dim], AXES, strict=False):
-        getattr(ax, f"set_{axis}label")(f"{name} (position)")
+        getattr(ax, f"set_{axis}label")(f"{name} [{LENGTH}]")
     if limits is not None:  # shared by the panels of a comparison, at equal scale
         for axis, lim in zip(("x", "y", "z")[:dim], limits, strict=False):
             getattr(ax, f"set_{axis}lim")(*lim)
@@ -130,9 +136,12 @@ def _traj_ax(fig: Figure, pos, dim: int):
     return fig.add_subplot(*pos, projection="3d") if dim == 3 else fig.add_subplot(*pos)
 
 
-def _member(res, member: int) -> str:
+def _member(res, member: int, bands: bool = True) -> str:
+    """The batch member drawn, and what the bands are (where a figure draws the batch's)."""
     B = res.q.shape[1]
-    return f"| batch member {member} of {B} (bands: min-max over the batch)" if B > 1 else ""
+    if B == 1:
+        return ""
+    return f"| batch member {member} of {B}" + (" (bands: min-max over the batch)" * bands)
 
 
 def trajectories_figure(res, title: str = "", member: int = 0) -> Figure:
@@ -187,8 +196,8 @@ def metrics_figure(res, title: str = "", member: int = 0) -> Figure:
     fig = Figure(figsize=(12.5, 6.8), layout="constrained")
     axs = fig.subplots(2, 3)
     panels = [
-        ("shape_error", "|e| (distance^2)", "squared-distance error"),
-        ("velocity_disagreement", "|delta| (velocity)", "velocity disagreement"),
+        ("shape_error", f"|e| [{LENGTH}^2]", "squared-distance error"),
+        ("velocity_disagreement", f"|delta| [{SPEED}]", "velocity disagreement"),
         ("lyapunov_normalized", "V / V(0)", "normalized Lyapunov function"),
     ]
     for ax, (k, ylabel, head) in zip(axs[0], panels, strict=True):
@@ -198,32 +207,46 @@ def metrics_figure(res, title: str = "", member: int = 0) -> Figure:
     mv = s["mean_velocity"][:, member]
     for c in range(dim):
         axs[1, 0].plot(t, mv[:, c], label=f"v_bar_{AXES[c]}")
-    axs[1, 0].set(title="average velocity", ylabel="v_bar (velocity)")
+    axs[1, 0].set(title="average velocity", ylabel=f"v_bar [{SPEED}]")
     _no_roundoff(axs[1, 0], mv)
     axs[1, 0].legend(fontsize=7, loc="best", framealpha=0.6)
     _series_plot(axs[1, 1], t, s["mean_neighbour_distance"], member, color=color)
     axs[1, 1].axhline(float(res.framework.distances.mean()), color="k", ls=":", label="mean d_k")
-    axs[1, 1].set(title="average neighbour distance", ylabel="mean |z_k| (distance)")
+    axs[1, 1].set(title="average neighbour distance", ylabel=f"mean |z_k| [{LENGTH}]")
     axs[1, 1].legend(fontsize=7, framealpha=0.6)
     un = np.linalg.norm(res.u[:, member].cpu().numpy(), axis=-1)
     fn = np.linalg.norm(res.f_true[:, member].cpu().numpy(), axis=-1)
     n = un.shape[1]
     colors = _colors(n)  # one colour per agent, as in the paths
-    for i in range(n):
+    for i in range(n):  # |f_i| wide and pale under |u_i|: where u cancels f, both show
         label = None if n > MANY_AGENTS else f"agent {i + 1}"
-        axs[1, 2].plot(t, un[:, i], lw=0.8, color=colors[i], label=label)
         if np.any(fn[:, i]):
-            axs[1, 2].plot(t, fn[:, i], lw=0.8, ls="--", color=colors[i])
+            axs[1, 2].plot(t, fn[:, i], lw=3.0, alpha=0.35, color=colors[i])
+        axs[1, 2].plot(t, un[:, i], lw=0.8, color=colors[i], label=label)
     axs[1, 2].set_yscale("symlog", linthresh=1.0)
-    axs[1, 2].set(title="|u_i| (solid) and |f_i| (dashed)", ylabel="acceleration")
-    if n <= MANY_AGENTS:
-        axs[1, 2].legend(fontsize=6, ncol=2, framealpha=0.6)
+    axs[1, 2].set(title="|u_i| (thin) and |f_i| (wide, pale)", ylabel=f"[{ACCELERATION}]")
+    styles = [
+        Line2D([], [], color="0.3", lw=0.8, label="|u_i|"),
+        Line2D([], [], color="0.3", lw=3.0, alpha=0.35, label="|f_i| (disturbed)"),
+    ]
+    handles = ([] if n > MANY_AGENTS else axs[1, 2].get_legend_handles_labels()[0]) + styles
+    axs[1, 2].legend(handles=handles, fontsize=6, ncol=2, framealpha=0.6)
     for ax in axs.flat:
         ax.set_xlabel("t [s]")
         ax.title.set_fontsize(9)
         ax.grid(alpha=0.3)
     fig.suptitle(_wrap(f"{title} | {res.controller} {_member(res, member)}".strip()), fontsize=9)
     return fig
+
+
+def _force_limits(real: np.ndarray, predicted: np.ndarray) -> tuple[float, float]:
+    """y limits of a force panel: the real force and the prediction, the prediction before its
+    first data (zero, no model yet) left out, with a margin."""
+    started = np.flatnonzero(predicted != 0)
+    shown = np.concatenate([real, predicted[started[0] :] if started.size else predicted[:0]])
+    lo, hi = float(shown.min()), float(shown.max())
+    pad = 0.08 * (hi - lo) if hi > lo else max(1.0, 0.1 * abs(hi))
+    return lo - pad, hi + pad
 
 
 def forces_figure(res, title: str = "", member: int = 0) -> Figure | None:
@@ -255,12 +278,14 @@ def forces_figure(res, title: str = "", member: int = 0) -> Figure | None:
             if sd.any():  # zero where the run did not record it (sim.record_std=false)
                 lo, hi = mu[:, i, c] - 2 * sd[:, i, c], mu[:, i, c] + 2 * sd[:, i, c]
                 ax.fill_between(t, lo, hi, color="tab:red", alpha=0.2, label="+-2 sigma")
-            ax.set(title=f"agent {i + 1}: f_{AXES[c]}", ylabel=f"f_{AXES[c]} (acceleration)")
+            ax.set(title=f"agent {i + 1}: f_{AXES[c]}", ylabel=f"f_{AXES[c]} [{ACCELERATION}]")
+            ax.set_ylim(*_force_limits(f[:, i, c], mu[:, i, c]))
             ax.title.set_fontsize(9)
             ax.set_xlabel("t [s]")
             ax.grid(alpha=0.3)
     axs[0, 0].legend(fontsize=7, framealpha=0.6)
-    head = f"{title} | real / predicted force on the disturbed agents {_member(res, member)}"
+    head = f"{title} | real / predicted force on the disturbed agents"
+    head += f" {_member(res, member, bands=False)}"
     fig.suptitle(_wrap(head.strip()), fontsize=9)
     return fig
 
@@ -339,8 +364,8 @@ def compare_figures(results: dict, title: str = "", member: int = 0) -> dict[str
     axs[0].set_yscale("log")
     labels = [
         ("normalized Lyapunov function", "V / V(0)"),
-        ("speed of the flock's average velocity", "|v_bar| (velocity)"),
-        ("average neighbour distance", "mean |z_k| (distance)"),
+        ("speed of the flock's average velocity", f"|v_bar| [{SPEED}]"),
+        ("average neighbour distance", f"mean |z_k| [{LENGTH}]"),
     ]
     for ax, (head, ylabel) in zip(axs, labels, strict=True):
         ax.set(title=head, ylabel=ylabel, xlabel="t [s]")

@@ -46,3 +46,32 @@ def test_report_figure_draws_every_rule():
               "b_fiedler": np.array([4.0]), "b_gain_fiedler": np.array([1.0])}  # fmt: skip
     labels = [line.get_label() for line in report_figure(metrics, arrays).axes[0].get_lines()]
     assert {"b, chowdhury: 3", "b, fiedler: 4", "gain-aware, fiedler: 1"} <= set(labels)
+
+
+@pytest.mark.parametrize(
+    ("holds", "failing"),
+    [
+        ({"bound_holds": True, "bound_holds_gain_aware": False, "law17": {"holds": True}},
+         {"gain-aware, fiedler: 1 FAILS"}),
+        ({"bound_holds": False, "bound_holds_gain_aware": None}, {"b, fiedler: 4 FAILS"}),
+        ({}, set()),
+    ],
+)  # fmt: skip
+def test_a_failing_radius_is_marked_and_each_t_epsilon_labelled(holds, failing):
+    from flockgp.viz.bound import report_figure
+
+    t = np.linspace(0, 4, 41)
+    rules = {"fiedler": {"t_epsilon": 2.0, **holds}, "chowdhury": {"t_epsilon": 2.0}}
+    arrays = {"t": t, "err_norm": (100 * np.exp(-t))[:, None], "b_fiedler": np.array([4.0]),
+              "b_gain_fiedler": np.array([1.0]), "b_chowdhury": np.array([3.0])}  # fmt: skip
+    fig = report_figure({"last_switch_time": 1.0, "rules": rules}, arrays)
+    lines = fig.axes[0].get_lines()
+    labels = {line.get_label() for line in lines}
+    assert {label for label in labels if label.endswith("FAILS")} == failing
+    for line in lines:  # a failing radius is drawn twice as thick as its kind
+        if line.get_label() in failing:
+            assert line.get_linewidth() >= 2.0
+    # both T_epsilon lines are labelled, and drawn apart although their times are equal
+    assert {"T_epsilon, fiedler: 2 s", "T_epsilon, chowdhury: 2 s"} <= labels
+    xs = [line.get_xdata()[0] for line in lines if line.get_label().startswith("T_epsilon")]
+    assert len(set(xs)) == 2 and all(abs(x - 2.0) < 0.05 for x in xs)

@@ -37,6 +37,41 @@ def test_every_axis_is_labelled(runs):
                 assert ax.get_zlabel(), name
 
 
+def test_axes_carry_units_not_placeholders(runs):
+    """Lengths, speeds and accelerations in the scenario's units, never "(position)"."""
+    units = {figures.LENGTH, figures.SPEED, figures.ACCELERATION}
+    for name, fig in _figures(runs).items():
+        for ax in fig.axes:
+            for label in (ax.get_xlabel(), ax.get_ylabel()):
+                assert not any(w in label for w in ("(position)", "(velocity)", "(distance")), label
+                if label not in ("t [s]", "V / V(0)"):
+                    assert any(f"[{u}" in label for u in units), (name, label)
+
+
+def test_the_forces_bands_are_named_as_the_legend_names_them(runs):
+    """The forces figure's bands are the posterior's +-2 sigma, not the batch's min-max."""
+    fig = figures.forces_figure(runs["learning"].result, "t")
+    assert "batch member 0 of 2" in fig.get_suptitle() and "min-max" not in fig.get_suptitle()
+
+
+def test_the_forces_scale_leaves_out_the_prediction_before_any_data():
+    """The prediction's zero at t = 0 does not stretch a panel's y range; the real force and
+    the prediction from its first data do set it."""
+    import numpy as np
+
+    real = np.full(50, 300.0) + np.linspace(0, 10, 50)
+    pred = np.concatenate([[0.0, 0.0], real[2:] + 1.0])
+    lo, hi = figures._force_limits(real, pred)
+    assert 280 < lo < 300 and 311 < hi < 320
+    assert figures._force_limits(np.zeros(5), np.zeros(5)) == (-1.0, 1.0)
+
+
+def test_u_and_f_are_told_apart_in_the_legend(runs):
+    ax = figures.metrics_figure(runs["learning"].result).axes[5]
+    texts = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "|u_i|" in texts and "|f_i| (disturbed)" in texts
+
+
 def test_trajectory_legend_names_agents_start_end_and_shape(runs):
     fig = figures.trajectories_figure(runs["learning"].result)
     labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]

@@ -121,10 +121,21 @@ def test_the_readme_quotes_benchmark_rows_as_results_md_has_them():
     assert "```{include} ../benchmarks/results.md" in PAGES["docs/performance.md"]
 
 
-@pytest.mark.parametrize("page", sorted(PAGES))
+@pytest.mark.parametrize("page", ["README.md", *sorted(PAGES)])
 def test_links_between_pages_name_pages_that_exist(page):
-    """A relative link of a page ([text](other.md#anchor)) names a page of docs/, and an image a
-    file of the repository."""
-    for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", PAGES[page]):
-        if "://" not in target:
-            assert (ROOT / "docs" / target).resolve().exists(), (page, target)
+    """A relative link of the README or a page ([text](other.md#anchor)) names a page of docs/,
+    and an image a file of the repository."""
+    text, base = (README, ROOT) if page == "README.md" else (PAGES[page], ROOT / "docs")
+    for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", text):
+        if "://" in target:
+            continue
+        if target.startswith("_generated/"):  # made by docs/conf.py at each build
+            assert target.removeprefix("_generated/") in GENERATED, (page, target)
+        else:
+            assert (base / target).resolve().exists(), (page, target)
+
+
+#: the pages docs/conf.py generates (tests/test_docs.py checks them in the built site)
+GENERATED = {"cli_reference.md", "api/index.md"} | {
+    f"notebooks/{nb.stem}" for nb in (ROOT / "notebooks").glob("*.ipynb")
+}

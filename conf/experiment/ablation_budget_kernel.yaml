@@ -1,6 +1,6 @@
 # @package _global_
 # The data-budget x kernel x data-policy study on the tetrahedron (Section 5), 5 seeds batched:
-#   python -m flockgp.run -m experiment=ablation_budget_kernel hydra/launcher=joblib
+#   python -m flockgp.run -m experiment=ablation_budget_kernel hydra/launcher=joblib_cores
 # 4 kernels x 6 budgets x 3 policies = 72 jobs, each with the nominal law beside it. The 5
 # batch members start at the paper's initial state and differ only in their measurement
 # noise, so each is a seed (each member has its own GPs, data and noise). The report

@@ -1,7 +1,7 @@
 # @package _global_
 # The inducing-point kinds SGPR and SVGP across inducing counts M, on the tetrahedron
 # (Section 5), budget 200, 5 seeds batched:
-#   python -m flockgp.run -m experiment=ablation_gp hydra/launcher=joblib
+#   python -m flockgp.run -m experiment=ablation_gp hydra/launcher=joblib_cores
 # 2 kinds x 4 inducing counts = 8 jobs. The exact GP has no inducing points (gp.model.inducing
 # is not one of its keys); its row is experiment=ablation_budget_kernel's at budget 200, rbf,
 # gp/data=first, the same setting.

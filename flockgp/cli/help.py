@@ -43,7 +43,8 @@ GROUPS = {
 EXAMPLES = (
     ("python -m flockgp.run", "the tetrahedron under its disturbance, learning"),
     ("python -m flockgp.run experiment=six", "a paper scenario: learning, known, nominal"),
-    ("python -m flockgp.run graph=tetra kernel=matern gp.budget=100", "one run, changed"),
+    ("python -m flockgp.run graph=tetra kernel=matern", "another kernel"),
+    ("python -m flockgp.run gp/data=variance gp.budget=25", "25 points, event-triggered"),
     ("python -m flockgp.run -m gp.budget=25,50,100 kernel=rbf,matern", "a sweep (multirun)"),
     ("python -m flockgp.run -m hydra/launcher=joblib_cores gp.budget=50,200", "one job a core"),
     ("python -m flockgp.plot outputs/<date>/<run>", "redraw a run's figures"),
@@ -302,10 +303,9 @@ def reference_markdown(cfg) -> str:
         "each key with its default value (or, marked *only*, the value of the one option that "
         "has it). Override a key as `key=value`, choose an option as `group=option`.",
         "",
-        "```text",
-        "usage: python -m flockgp.run [group=option ...] [key=value ...] [-m for a sweep]",
-        *(f"{cmd:66s} # {what}" for cmd, what in EXAMPLES),
-        "```",
+        "Usage: `python -m flockgp.run [group=option ...] [key=value ...] [-m for a sweep]`, e.g.",
+        "",
+        *(f"- `{cmd}`: {what}" for cmd, what in EXAMPLES),
         "",
         "## Top-level keys",
         "",

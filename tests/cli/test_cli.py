@@ -226,7 +226,7 @@ def test_multirun_writes_one_metrics_per_job(tmp_path):
     sweep = tmp_path / "sweep"
     proc = cli(tmp_path, "-m", "sim.T=0.2", "graph=triangle,tetra", f"hydra.sweep.dir={sweep}")
     assert proc.returncode == 0, proc.stderr
-    found = sorted(sweep.rglob("metrics.json"))
+    found = sorted(sweep.glob("*/metrics.json"))  # each job's, not its compare/ variants'
     assert len(found) == 2
     got = {json.loads(p.read_text())["graph"]: json.loads(p.read_text()) for p in found}
     assert set(got) == {"triangle", "tetra"}

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
+from matplotlib.ticker import MaxNLocator
 
 from flockgp.metrics import series
 
@@ -80,7 +81,9 @@ def align_shape(shape: np.ndarray, q: np.ndarray) -> np.ndarray:
     return s @ (Vt.T @ U.T).T + c
 
 
-def trajectory_axes(ax, res, title: str | None = None, member: int = 0, limits=None) -> None:
+def trajectory_axes(
+    ax, res, title: str | None = None, member: int = 0, limits=None, legend: bool = True
+) -> list:
     """Draw one run's paths, its final formation and the desired shape fitted onto it.
 
     The paths start at an o; the final formation is solid black, the desired shape dashed
@@ -92,6 +95,10 @@ def trajectory_axes(ax, res, title: str | None = None, member: int = 0, limits=N
         title: the axes' title, or None.
         member: the batch member drawn.
         limits: shared axis limits [(lo, hi)] per axis, at equal scale; None: the data's.
+        legend: draw the legend in the axes (False: the caller draws one for several axes).
+
+    Returns:
+        The legend's handles: the agents (up to ten), start, final formation, desired shape.
     """
     q = res.q[:, member].cpu().numpy()  # (R, n, d)
     edges = res.framework.edges.numpy()
@@ -126,10 +133,15 @@ def trajectory_axes(ax, res, title: str | None = None, member: int = 0, limits=N
     if dim == 3:  # equal scale on the three axes: a regular shape looks regular
         spans = [np.ptp(getattr(ax, f"get_{a}lim")()) for a in "xyz"]
         ax.set_box_aspect(spans)
+        for axis in (ax.xaxis, ax.yaxis, ax.zaxis):  # few ticks, labels clear of them
+            axis.set_major_locator(MaxNLocator(4))
+            axis.labelpad = 5
     if title:
         ax.set_title(title, fontsize=9)
     agent_handles = [] if many else ax.get_legend_handles_labels()[0]
-    ax.legend(handles=agent_handles + handles, fontsize=6, loc="upper left", framealpha=0.6)
+    if legend:
+        ax.legend(handles=agent_handles + handles, fontsize=6, loc="upper left", framealpha=0.6)
+    return agent_handles + handles
 
 
 def _traj_ax(fig: Figure, pos, dim: int):
@@ -325,6 +337,17 @@ def _shared_limits(results: dict, member: int) -> list[tuple[float, float]]:
     return [(float(a) - pad, float(b) + pad) for a, b in zip(lo, hi, strict=True)]
 
 
+def _compare_size(limits: list[tuple[float, float]], panels: int) -> tuple[float, float]:
+    """The comparison's size in inches: each 2D panel shaped as the shared limits (a flock
+    pushed far along one axis gets tall or wide panels, not blank ones), plus the legend."""
+    if len(limits) == 3:
+        return 5.2 * panels + 1.6, 5.0
+    aspect = (limits[1][1] - limits[1][0]) / (limits[0][1] - limits[0][0])
+    height = 4.6 if aspect >= 1 else max(2.4, 5.6 * aspect)
+    width = min(6.0, max(1.8, height / aspect))
+    return width * panels + 1.8, height + 1.0
+
+
 def compare_figures(results: dict, title: str = "", member: int = 0) -> dict[str, Figure]:
     """The paper's comparisons across variants.
 
@@ -343,10 +366,11 @@ def compare_figures(results: dict, title: str = "", member: int = 0) -> dict[str
     first = next(iter(results.values()))
     dim = first.q.shape[-1]
     limits = _shared_limits(results, member)
-    traj = Figure(figsize=(5.2 * len(names), 5.0), layout="constrained")
+    traj = Figure(figsize=_compare_size(limits, len(names)), layout="constrained")
     for k, name in enumerate(names):
         ax = _traj_ax(traj, (1, len(names), k + 1), dim)
-        trajectory_axes(ax, results[name], name, member, limits=limits)
+        handles = trajectory_axes(ax, results[name], name, member, limits=limits, legend=False)
+    traj.legend(handles=handles, fontsize=7, loc="outside right center", framealpha=0.6)
     head = f"{title} | trajectories at one scale {_member(first, member)}".strip()
     traj.suptitle(_wrap(head), fontsize=9)
     fig = Figure(figsize=(14, 4.4), layout="constrained")

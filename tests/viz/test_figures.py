@@ -72,6 +72,27 @@ def test_u_and_f_are_told_apart_in_the_legend(runs):
     assert "|u_i|" in texts and "|f_i| (disturbed)" in texts
 
 
+@pytest.mark.parametrize(
+    ("limits", "panels", "tall"),
+    [([(0, 1000), (-10000, 0)], 3, True), ([(0, 10000), (0, 1000)], 2, False),
+     ([(0, 1), (0, 1)], 1, None), ([(0, 1), (0, 1), (0, 1)], 3, None)],
+)  # fmt: skip
+def test_comparison_panels_take_the_shape_of_the_flocks_extent(limits, panels, tall):
+    width, height = figures._compare_size(limits, panels)
+    legend = 1.6 if len(limits) == 3 else 1.8
+    panel = (width - legend) / panels
+    if tall is True:
+        assert panel < height / 2
+    elif tall is False:
+        assert panel > height
+    assert width <= 6.0 * panels + legend and height <= 5.6
+
+
+def test_the_comparison_has_one_legend_outside_its_panels(runs):
+    fig = _figures(runs)["compare_trajectories"]
+    assert len(fig.legends) == 1 and all(ax.get_legend() is None for ax in fig.axes)
+
+
 def test_trajectory_legend_names_agents_start_end_and_shape(runs):
     fig = figures.trajectories_figure(runs["learning"].result)
     labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]

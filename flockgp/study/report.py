@@ -45,6 +45,7 @@ __all__ = [
     "jobs",
     "main",
     "markdown",
+    "objectives",
     "sweep_id",
     "sweep_state",
     "table_csv",
@@ -208,6 +209,28 @@ def jobs(sweep_dir: str | Path) -> list[Job]:
     current = sweep_id(sweep)
     found = [_job(sweep, job, current) for job in job_dirs(sweep)]
     return sorted(found, key=lambda j: _natural(j.name))
+
+
+def objectives(sweep_dir: str | Path) -> list[str]:
+    """The objectives (the ``objective`` key) that the sweep's jobs returned to the sweeper,
+    from their records (job.json's config), in order of first appearance: the report of a
+    sweep, written at its end or by ``python -m flockgp.report`` later, has their columns.
+
+    Args:
+        sweep_dir: the sweep's directory.
+
+    Returns:
+        The objectives' metrics.json keys (none where no job holds a record).
+    """
+    from flockgp.rundir import job_dirs, read_record
+
+    found = []
+    for job in job_dirs(Path(sweep_dir)):
+        config = (read_record(job) or {}).get("config")
+        value = config.get("objective") if isinstance(config, dict) else None
+        if isinstance(value, str) and value not in found:
+            found.append(value)
+    return found
 
 
 def collect(sweep_dir: str | Path) -> list[dict]:
@@ -500,7 +523,7 @@ def main(argv=None) -> int:
             f"flockgp.report: error: no job (.hydra/overrides.yaml) under {sweep}", file=sys.stderr
         )
         return 2
-    keys = DEFAULT_KEYS + tuple(k for k in args.keys.split(",") if k)
+    keys = (*DEFAULT_KEYS, *objectives(sweep), *(k for k in args.keys.split(",") if k))
     try:
         paths = write(sweep, keys, figures=not args.no_figures)
     except OSError as exc:  # a sweep dir it cannot write, a full disk

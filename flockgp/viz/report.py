@@ -18,10 +18,20 @@ from matplotlib.ticker import NullLocator
 from flockgp.artifacts import atomic_write
 from flockgp.study.values import number, short, sort_key
 
-__all__ = ["figure_layout", "save_report_figures"]
+__all__ = ["UNITS", "figure_layout", "save_report_figures"]
 
 MAX_LINES = 8  # more groups of one key than this are drawn as points of one colour
 MARKERS = "os^vDP"  # a second categorical key: one marker each (colour: the first key)
+#: the units of the report's metrics, in their y labels (the scenario's length unit, seconds)
+UNITS = {
+    "velocity_disagreement_final": "length/s",
+    "shape_error_final": "length^2",
+    "mean_velocity_drift": "length/s",
+    "force_rmse_disturbed": "length/s^2",
+    "force_rmse": "length/s^2",
+    "min_distance": "length",
+    "settling_time": "s",
+}
 LOG_SPAN = 10.0  # a positive axis spanning more than this factor is drawn in log scale
 
 
@@ -155,7 +165,8 @@ def _draw(ax, key: str, label: str, rows, layout, colors) -> list:
         ax.set_yscale("log")
     ax.set_title(label, fontsize=10)
     ax.set_xlabel(x_key or "all jobs")
-    ax.set_ylabel(key, fontsize=8)
+    unit = UNITS.get(key)
+    ax.set_ylabel(f"{label} [{unit}]" if unit else label, fontsize=8)
     ax.grid(True, alpha=0.3, which="both")
     return drawn
 

@@ -216,3 +216,28 @@ def test_a_job_whose_hydra_is_a_file_is_listed_corrupt(tmp_path):
     (tmp_path / "1" / ".hydra").write_text("not a folder")
     got = {j.name: (j.status, j.error) for j in report.jobs(tmp_path)}
     assert got == {"0": ("ok", None), "1": ("corrupt", ".hydra: not a folder")}
+
+
+@pytest.mark.parametrize("objective", ["lyapunov_final", "velocity_disagreement_final"])
+def test_the_report_of_a_finished_sweep_has_its_objective(tmp_path, rng, objective, capsys):
+    """python -m flockgp.report, run on its own, reads the sweep's objective from the jobs'
+    records and redraws its figure, as the report at the sweep's end does."""
+    keys = (*KEYS[:4], "lyapunov_final")
+    for num, budget in enumerate((25, 50, 100)):
+        vals = {k: list(rng.lognormal(np.log(budget), 0.5, 3)) for k in keys}
+        job = make_job(tmp_path, num, [f"gp.budget={budget}"], run_metrics(vals, "ok", 0.5))
+        record = {"identity": f"id{num}", "config": {"objective": objective}}
+        (job / "job.json").write_text(json.dumps(record))
+    old = tmp_path / f"summary_{objective}.png"
+    old.write_bytes(b"an older figure")
+    assert report.objectives(tmp_path) == [objective]
+    assert report.main([str(tmp_path)]) == 0
+    header = next(csv.reader(open(tmp_path / "summary.csv")))
+    assert f"{objective}_mean" in header
+    assert old.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # redrawn, not left as it was
+    assert f"summary_{objective}.png" in capsys.readouterr().err
+
+
+def test_a_sweep_without_records_reports_the_default_keys(sweep):
+    root, *_ = sweep
+    assert report.objectives(root) == []

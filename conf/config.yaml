@@ -32,7 +32,8 @@ hydra:
     sweep_summary:             # a multirun's job count, progress lines, report and count by status
       _target_: flockgp.cli.callbacks.SweepSummary
   run:
-    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}-${hydra:runtime.choices.graph}-${hydra:runtime.choices.controller}
+    # named by its graph, its controller and its overrides, shortened (-matern-b25-variance)
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}-${hydra:runtime.choices.graph}-${hydra:runtime.choices.controller}${flockgp_tag:}
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
     subdir: ${hydra.job.num}   # each job's overrides are in <subdir>/.hydra/overrides.yaml

@@ -566,7 +566,10 @@ def load_titles(run_dir, results: dict) -> dict[str, str]:
     first = results[names[0]]
     fw, gp = first.framework, m.get("gp")
     ctrl = names[0] + (f" vs {', '.join(names[1:])}" if len(names) > 1 else "")
-    gp_part = f"; {gp['model']} GP, budget {gp['budget']}" if gp else ""
+    gp_part = ""
+    if gp:
+        policy = f", data {gp['policy']}" if gp.get("policy") else ""  # older runs: unnamed
+        gp_part = f"; {gp['model']} GP, budget {gp['budget']}{policy}"
     head = f"graph {fw.name}, disturbance {m.get('disturbance', '?')}: {ctrl}"
     horizon = float(m.get("t_final", float(first.t[-1])))
     tail = f"; n = {fw.n}, d = {fw.dim}, B = {first.q.shape[1]}, T = {horizon:g} s"

@@ -55,7 +55,7 @@ from flockgp.artifacts import (
 from flockgp.bound import report as bound_report
 from flockgp.cli import callbacks, configs
 from flockgp.cli.help import GROUPS
-from flockgp.cli.messages import end_line, label, start_line
+from flockgp.cli.messages import end_line, label, run_tag, start_line
 from flockgp.errors import (
     Interrupted,
     ParameterError,
@@ -67,6 +67,12 @@ from flockgp.gp.learner import BUDGET_WHY
 from flockgp.metrics import summary
 from flockgp.simulate import SimConfig, simulate
 from flockgp.study import report, sweep
+
+# a run dir's name: its overrides, shortened (conf/config.yaml's hydra.run.dir)
+if not OmegaConf.has_resolver("flockgp_tag"):
+    OmegaConf.register_new_resolver(
+        "flockgp_tag", lambda: run_tag(HydraConfig.get().overrides.task), use_cache=False
+    )
 
 __all__ = [
     "ConfigError",

@@ -6,7 +6,55 @@ The app logs them to the ``flockgp`` logger, which the CLI sends to stderr and r
 
 from __future__ import annotations
 
-__all__ = ["RATIOS", "end_line", "label", "start_line"]
+import re
+
+from flockgp.cli.help import GROUPS
+
+__all__ = ["RATIOS", "end_line", "label", "run_tag", "start_line"]
+
+#: short names of the overrides most often changed, in a run dir's name
+SHORT_KEYS = {"gp.budget": "b", "sim.T": "T", "sim.batch": "B", "seed": "seed",
+              "gp.model.inducing": "M", "graph.n": "n", "graph.dim": "d"}  # fmt: skip
+#: overrides that a run dir's name leaves out: its graph and controller are in it already,
+#: and these change no result (Hydra's own keys neither)
+UNNAMED = ("graph", "controller", "figures", "figure_format", "progress", "verbose", "resume",
+           "threads")  # fmt: skip
+#: the longest tag; a longer one keeps its first parts and says how many it left out
+TAG_LENGTH = 60
+
+
+def run_tag(overrides) -> str:
+    """What a run dir's name adds to its graph and controller: the command line's overrides,
+    shortened (``kernel=matern gp.budget=25 gp/data=variance`` -> ``-matern-b25-variance``);
+    the full list is in the run's ``.hydra/overrides.yaml``.
+
+    Args:
+        overrides: the overrides as given (``key=value`` strings, Hydra's task overrides).
+
+    Returns:
+        ``""`` (no override that names a difference), or ``-`` and the parts joined by ``-``.
+    """
+    parts: list[str] = []
+    for item in overrides:
+        key, sep, value = str(item).lstrip("+~").partition("=")
+        if not sep or key.startswith("hydra") or key in UNNAMED:
+            continue
+        if key in SHORT_KEYS:
+            part = f"{SHORT_KEYS[key]}{value}"
+        elif "/" in key or key in GROUPS:  # a group's option (kernel=matern, gp/data=variance)
+            part = value
+        else:  # another key: its last name and value, or the name alone for a long value
+            name = key.rsplit(".", 1)[-1]
+            part = f"{name}{value}" if len(value) <= 12 else name
+        part = re.sub(r"[^A-Za-z0-9_.+]+", "_", part).strip("_")
+        if part and part not in parts:
+            parts.append(part)
+    tag = ""
+    for k, part in enumerate(parts):
+        if len(tag) + len(part) + 1 > TAG_LENGTH:
+            return f"{tag}-+{len(parts) - k}"
+        tag += f"-{part}"
+    return tag
 
 
 def start_line(label: str, out_dir) -> str:
@@ -75,7 +123,9 @@ def label(cfg, graph, disturbance: str, learns: bool | None = None, compare=None
     if "nu" in cfg.kernel:
         kernel += f" {cfg.kernel.nu}"
     kind = str(cfg.gp.model._target_).rsplit(".", 1)[-1].lower()
-    gp = f"; {kernel} kernel, {kind} GP, budget {cfg.gp.budget}"
+    data = str(cfg.gp.data._target_).rsplit(".", 1)[-1]
+    policy = "first" if data == "OnlineDataset" else data.lower()
+    gp = f"; {kernel} kernel, {kind} GP, budget {cfg.gp.budget}, data {policy}"
     if learns is None:
         learns = cfg.controller.get("learner") is not None or "learning" in others
     return (

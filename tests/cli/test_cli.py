@@ -340,7 +340,7 @@ def test_a_run_says_what_it_does_and_where(tmp_path):
     proc = cli(tmp_path, "graph=triangle", "sim.T=0.3", "figures=false")
     assert proc.returncode == 0, proc.stderr
     (run_dir,) = (tmp_path / "outputs").glob("*/*")
-    assert run_dir.name.endswith("-triangle-learning"), run_dir.name
+    assert run_dir.name.endswith("-triangle-learning-T0.3"), run_dir.name  # + its overrides
     lines = proc.stderr.strip().splitlines()
     assert lines[0].startswith("flockgp: start: graph triangle, disturbance cohesion: learning")
     assert "1 thread(s)" in lines[0] and str(run_dir) in lines[0]

@@ -330,9 +330,38 @@ def compose(overrides: list[str] | tuple[str, ...] = ()) -> DictConfig:
 def run(overrides: list[str] | tuple[str, ...] = (), out_dir: str | Path | None = None) -> dict:
     """Run as the CLI would, from Python: ``run(["experiment=tetra", "sim.T=5"], "out/")``.
 
+    It says what it does as the CLI does: the start line, a progress line every 10% of each
+    variant (at most one every 5 s; ``progress=false`` none) and the end line, on stderr, where
+    the caller's logging does not show them already (a handler of the ``flockgp`` logger, or
+    one of the root logger's that writes to the terminal).
+
     Returns the metrics; artifacts are written to ``out_dir`` when given.
     """
-    return run_config(compose(overrides), out_dir)
+    with _speaking():
+        return run_config(compose(overrides), out_dir)
+
+
+@contextmanager
+def _speaking():
+    """The CLI's lines on stderr for the duration, unless the caller handles them."""
+    logger = logging.getLogger("flockgp")
+    shown = any(
+        isinstance(h, logging.StreamHandler) and h.stream in (sys.stderr, sys.stdout)
+        for h in logging.getLogger().handlers
+    )
+    if logger.handlers or shown:
+        yield
+        return
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("flockgp: %(message)s"))
+    level = logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
 
 
 @hydra.main(version_base="1.3", config_path="pkg://flockgp.conf", config_name="config")

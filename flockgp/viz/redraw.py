@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 from flockgp import artifacts
@@ -43,7 +44,12 @@ def _figure_format(run_dir: Path, fmt) -> FigureFormat:
 
 
 def redraw(
-    run_dir, out=None, figure_format=None, figures: bool = True, viz: VizConfig | None = None
+    run_dir,
+    out=None,
+    figure_format=None,
+    figures: bool = True,
+    viz: VizConfig | None = None,
+    written_hook=None,
 ) -> list[Path]:
     """Redraw the figures of the run in ``run_dir``, in the run's layout, from its files.
 
@@ -53,6 +59,8 @@ def redraw(
         figure_format: png, pdf or svg; None: the format the run wrote, else png.
         figures: redraw the figures.
         viz: the animation's settings; an animation is written where ``viz.animate``.
+        written_hook: called with each file's path as soon as it is written (progress), or
+            None.
 
     Returns:
         The files written.
@@ -73,6 +81,12 @@ def redraw(
     titles = artifacts.load_titles(run_dir, results)
     fmt = _figure_format(run_dir, figure_format)
     written: list[Path] = []
+
+    def wrote(paths: list[Path]) -> None:
+        written.extend(paths)
+        for path in paths if written_hook is not None else ():
+            written_hook(path)
+
     if figures:
         from flockgp.viz.figures import compare_figures, run_figures
 
@@ -84,14 +98,14 @@ def redraw(
                 from flockgp.viz.bound import report_figure
 
                 figs["bound"] = report_figure(*bound, titles[name])
-            written += save_figures(folder, figs, fmt)
+            wrote(save_figures(folder, figs, fmt))
         if len(results) > 1:
             compare = compare_figures(results, titles["compare"])
-            written += save_figures(out / "figures", compare, fmt)
+            wrote(save_figures(out / "figures", compare, fmt))
     if animating:
         from flockgp.viz.animation import write_run_animation
 
-        written.append(write_run_animation(out, results, viz, titles))
+        wrote([write_run_animation(out, results, viz, titles)])
     return written
 
 
@@ -145,6 +159,13 @@ def main(argv: list[str] | None = None) -> int:
         figures (``--out`` not writable, a full disk) exits 4.
     """
     args = _parser().parse_args(argv)
+    started = time.perf_counter()
+
+    def progress(path: Path) -> None:  # each file as it is written (stdout), timed (stderr)
+        print(path, flush=True)
+        took = time.perf_counter() - started
+        print(f"flockgp.plot: {took:.1f} s: {path.name}", file=sys.stderr, flush=True)
+
     try:
         viz = VizConfig(
             animate=args.animate is not None,
@@ -155,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
             member=args.member,
             view=args.view,
         )
-        written = redraw(args.run_dir, args.out, args.format, args.figures, viz)
+        written = redraw(args.run_dir, args.out, args.format, args.figures, viz, progress)
     except ParameterError as exc:
         arg = ARGUMENT.get(exc.param, f"--{exc.param}")
         print(f"flockgp.plot: error: {arg}={exc.value!r}: {exc.why}", file=sys.stderr)
@@ -163,8 +184,8 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:  # --out in a place that cannot be written, a full disk
         print(f"flockgp.plot: error: {exc.filename or args.out}: {exc.strerror}", file=sys.stderr)
         raise SystemExit(4) from None
-    for path in written:
-        print(path)
+    took = time.perf_counter() - started
+    print(f"flockgp.plot: done in {took:.1f} s: {len(written)} files", file=sys.stderr)
     return 0
 
 

@@ -255,3 +255,32 @@ def test_sampling_faster_than_the_step_is_said(caplog):
 )
 def test_a_compare_preset_named_as_the_main_controller_is_left_out(overrides, want):
     assert compared(compose(overrides)) == want
+
+
+@pytest.mark.parametrize("caller_logs", [False, True])
+def test_the_python_run_says_what_it_does_as_the_cli_does(capsys, caller_logs):
+    """flockgp.run.run prints the start and end lines on stderr, unless the caller's logging
+    handles the flockgp logger."""
+    import logging
+
+    from flockgp.run import run
+
+    logger, seen = logging.getLogger("flockgp"), []
+    handler = logging.Handler()
+    handler.emit = lambda record: seen.append(record.getMessage())
+    level = logger.level
+    if caller_logs:
+        logger.addHandler(handler)
+        logger.setLevel(logging.INFO)
+    try:
+        run(["graph=triangle", "sim.T=0.2", "gp.budget=8", "gp.fit.iters=2"])
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
+    err = capsys.readouterr().err
+    if caller_logs:
+        assert "flockgp: start:" not in err and any(m.startswith("done in ") for m in seen)
+    else:
+        lines = [line for line in err.splitlines() if line.startswith("flockgp: ")]
+        assert lines[0].startswith("flockgp: start: graph triangle") and "done in" in lines[-1]
+    assert not logger.handlers  # nothing left behind

@@ -47,8 +47,17 @@ def test_redrawn_figures_are_the_runs(run_dir, tmp_path, capsys):
     assert len(wrote) == 10  # 4 per main run (forces, bound: it learns), 2 per variant, 2 compare
     assert redraw.main([str(run_dir), "--out", str(tmp_path)]) == 0
     assert _files(tmp_path, "png") == wrote
-    printed = sorted(Path(line).relative_to(tmp_path) for line in capsys.readouterr().out.split())
+    out, err = capsys.readouterr()
+    printed = sorted(Path(line).relative_to(tmp_path) for line in out.split())
     assert printed == wrote
+    # progress: each file as it is written, with the seconds so far, then the total
+    lines = err.strip().splitlines()
+    assert len(lines) == len(wrote) + 1 and lines[-1].startswith("flockgp.plot: done in ")
+    assert f"{len(wrote)} files" in lines[-1]
+    seconds = [float(line.split()[1]) for line in lines[:-1]]
+    assert seconds == sorted(seconds) and {line.split()[-1] for line in lines[:-1]} == {
+        p.name for p in wrote
+    }
     for rel in wrote:
         a, b = imread(run_dir / rel), imread(tmp_path / rel)
         assert a.shape == b.shape and np.array_equal(a, b), rel

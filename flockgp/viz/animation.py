@@ -14,6 +14,7 @@ the imageio-ffmpeg package is installed). Like :mod:`flockgp.viz.figures` it dra
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 import matplotlib
@@ -28,10 +29,10 @@ from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
 from flockgp.artifacts import atomic_write, trajectory_arrays
 from flockgp.errors import ParameterError, check_choice, check_count, check_positive
-from flockgp.viz.figures import LENGTH, align_shape
+from flockgp.viz.figures import ACCELERATION, LENGTH, SPEED, align_shape
 from flockgp.viz.settings import AnimationFormat, View, animation_format, ffmpeg_path, frame_indices
 
-__all__ = ["animate", "trajectory_view", "write_run_animation"]
+__all__ = ["animate", "drawn_title", "trajectory_view", "write_run_animation"]
 
 #: a typical arrow (the 95th percentile of a panel's |v|, or of its |f| and |f_pred|) is this
 #: fraction of the largest desired distance d_k long
@@ -99,21 +100,29 @@ def _arrow_segments(p: np.ndarray, vec: np.ndarray, camera, cap: float) -> np.nd
     )
 
 
-def _legend(ax, sv: float, sf: float | None, model: bool) -> None:
-    """What each line is, and the panel's arrow scales (arrow length per unit of v and f)."""
+def _legend(ax, sv: float, sf: float | None, model: bool, ref: float) -> None:
+    """What each mark is, and the panel's arrow scales in plain words: what an arrow as long
+    as ``ref`` (the largest desired distance, an edge) stands for."""
+
+    def per_edge(scale: float, unit: str) -> str:
+        return f"an edge-long arrow: {ref / scale:.3g} {unit}" if scale > 0 else "zero"
+
     items = [
         ("0.15", "-", 1.6, "formation (edges)"),
         ("0.55", "--", 1.3, "desired shape"),
-        (V_COLOR, "-", 1.0, f"velocity v, x {sv:g} s"),
+        (V_COLOR, "-", 1.0, f"velocity ({per_edge(sv, SPEED)})"),
     ]
     if sf is not None:
-        items.append((F_COLOR, "-", 1.8, f"real force f, x {sf:g} s^2"))
+        items.append((F_COLOR, "-", 1.8, f"real force ({per_edge(sf, ACCELERATION)})"))
     if model:
-        items.append((P_COLOR, DASHED, 1.8, f"predicted f_hat + mu, x {sf:g} s^2"))
+        items.append((P_COLOR, DASHED, 1.8, "predicted force, f_hat + mu (same scale)"))
     handles = [Line2D([], [], color=c, ls=ls, lw=lw, label=lab) for c, ls, lw, lab in items]
+    agents = Line2D([], [], ls="", marker="o", color="tab:blue", markeredgecolor="k",
+                    label="agents (trail: last 10% of the run)")  # fmt: skip
     ax.legend(
-        handles=handles, fontsize=6, loc="upper left", bbox_to_anchor=(0.0, 0.95), framealpha=0.7
-    )
+        handles=[agents, *handles], fontsize=8, loc="upper left", bbox_to_anchor=(0.0, 0.97),
+        framealpha=0.75,
+    )  # fmt: skip
 
 
 class _Panel:
@@ -147,17 +156,17 @@ class _Panel:
             *self.q[0].T, c=colors, s=34, edgecolors="k", linewidths=0.5, zorder=6, **kw
         )
         text = ax.text2D if self.dim == 3 else ax.text
-        self.where = text(0.5, 1.01, "", transform=ax.transAxes, ha="center", fontsize=7)
+        self.where = text(0.5, 1.01, "", transform=ax.transAxes, ha="center", fontsize=9)
         self.dynamic = [self.trails, self.desired, self.formation, self.velocity, self.force]
         self.dynamic += [a for a in (self.pred, self.agents, self.where) if a is not None]
         for a in self.dynamic:
             a.set_animated(True)
-        ax.set_title(name, fontsize=9, pad=12 if centred else 2)
-        _legend(ax, self.sv, self.sf if np.any(self.f != 0) else None, self.model)
+        ax.set_title(name, fontsize=11, pad=14 if centred else 2)
+        _legend(ax, self.sv, self.sf if np.any(self.f != 0) else None, self.model, ref)
         for c in AXES[: self.dim]:
             label = f"{c} - {c}_bar [{LENGTH}]" if centred else f"{c} [{LENGTH}]"
-            getattr(ax, f"set_{c}label")(label, fontsize=7, labelpad=-4)
-        ax.tick_params(labelsize=6, pad=-1)
+            getattr(ax, f"set_{c}label")(label, fontsize=8, labelpad=-2)
+        ax.tick_params(labelsize=7, pad=-1)
         if self.dim == 2:
             ax.set_aspect("equal", adjustable="box")
 
@@ -260,7 +269,7 @@ def animate(
     fig = Figure(figsize=(PANEL_INCHES[0] * len(views), PANEL_INCHES[1]), dpi=dpi)
     canvas = FigureCanvasAgg(fig)
     if dim == 3:
-        fig.subplots_adjust(left=0.02, right=0.98, bottom=0.06, top=0.83, wspace=0.06)
+        fig.subplots_adjust(left=0.02, right=0.98, bottom=0.09, top=0.83, wspace=0.06)
     else:
         fig.subplots_adjust(left=0.08, right=0.98, bottom=0.13, top=0.83, wspace=0.2)
     panels = []
@@ -271,18 +280,17 @@ def animate(
     centre, half = _limits(panels, times, ref)
     for p in panels:
         p.set_limits(centre, half)
-    fig.suptitle(title.replace("; ", "\n", 1), fontsize=8, y=0.995, va="top")
+    fig.suptitle(title.replace("; ", "\n", 1), fontsize=10, y=0.995, va="top")
     note = f", batch member {member} of {batch}" if batch > 1 else ""
-    stamp = fig.text(0.5, 0.925 if title else 0.995, "", ha="center", va="top", fontsize=8)
+    stamp = fig.text(0.5, 0.915 if title else 0.995, "", ha="center", va="top", fontsize=10)
     stamp.set_animated(True)
     fig.text(
         0.5,
         0.005,
-        f"arrows: v and f times each panel's scale, at most {CAP * ref:.3g} long "
-        f"({CAP:g} x the largest desired distance)",
+        f"arrows: scales in the legends, at most {CAP:g} edges long",
         ha="center",
         va="bottom",
-        fontsize=6,
+        fontsize=8,
     )
     canvas.draw()
     background = canvas.copy_from_bbox(fig.bbox)
@@ -328,6 +336,22 @@ def _limits(panels: list[_Panel], times: np.ndarray, ref: float) -> tuple[np.nda
     return 0.5 * (lo + hi), 0.5 * float(np.max(hi - lo)) + 0.6 * ref
 
 
+def drawn_title(title: str, names: list[str], shown: list[str]) -> str:
+    """A comparison's title (:func:`flockgp.cli.messages.label`) naming only the variants
+    drawn: ``...: learning vs known, nominal; ...`` -> ``...: learning vs nominal; ...``.
+
+    Args:
+        title: the comparison's title.
+        names: the run's variants, the main one first.
+        shown: those the animation draws.
+
+    Returns:
+        The title, its controllers part naming the drawn variants in the run's order.
+    """
+    drawn = " vs ".join(n for n in names if n in shown)
+    return re.sub(r": [^;]*;", lambda _: f": {drawn};", title, count=1)
+
+
 def write_run_animation(out, results: dict, viz, titles: dict) -> Path:
     """Write ``out/animation.<format>`` of a run's variants as ``viz`` says.
 
@@ -347,6 +371,8 @@ def write_run_animation(out, results: dict, viz, titles: dict) -> Path:
 
     names, shown = list(results), animation_panels(results)
     title = titles["compare"] if len(names) > 1 else titles[names[0]]
+    if len(names) > 1:
+        title = drawn_title(title, names, shown)
     return animate(
         {n: results[n] for n in shown},
         Path(out) / f"animation.{viz.format.value}",

@@ -209,3 +209,33 @@ def test_viz_config_refuses(key, value):
     with pytest.raises(ParameterError) as err:
         VizConfig(**{key: value})
     assert err.value.param == key
+
+
+@pytest.mark.parametrize(
+    ("names", "shown", "want"),
+    [
+        (["learning", "known", "nominal"], ["nominal", "learning"], "learning vs nominal"),
+        (["learning", "known"], ["learning"], "learning"),
+    ],
+)
+def test_the_title_names_the_panels_drawn(names, shown, want):
+    title = f"graph tetra, disturbance tetra: {names[0]} vs {', '.join(names[1:])}; rbf kernel; T"
+    assert anim.drawn_title(title, names, shown) == (
+        f"graph tetra, disturbance tetra: {want}; rbf kernel; T"
+    )
+
+
+@pytest.mark.parametrize(("sv", "sf", "model"), [(2.0, 0.5, True), (1.3, None, False)])
+def test_the_legend_says_what_an_arrow_stands_for(sv, sf, model):
+    """Plain scales: what an arrow as long as an edge (the largest d_k) stands for."""
+    from matplotlib.figure import Figure
+
+    ax = Figure().add_subplot()
+    anim._legend(ax, sv, sf, model, ref=300.0)
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels[0].startswith("agents")
+    assert f"velocity (an edge-long arrow: {300 / sv:.3g} length/s)" in labels
+    assert any(x.startswith("real force") for x in labels) == (sf is not None)
+    if sf is not None:
+        assert f"real force (an edge-long arrow: {300 / sf:.3g} length/s^2)" in labels
+    assert any(x.startswith("predicted force") for x in labels) == model

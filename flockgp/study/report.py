@@ -212,9 +212,11 @@ def jobs(sweep_dir: str | Path) -> list[Job]:
 
 
 def objectives(sweep_dir: str | Path) -> list[str]:
-    """The objectives (the ``objective`` key) that the sweep's jobs returned to the sweeper,
-    from their records (job.json's config), in order of first appearance: the report of a
-    sweep, written at its end or by ``python -m flockgp.report`` later, has their columns.
+    """The objectives that the sweep's jobs returned to the sweeper, from their records.
+
+    The ``objective`` key of each job's record (job.json's config), in order of first
+    appearance: the report of a sweep, written at its end or by ``python -m flockgp.report``
+    later, has their columns.
 
     Args:
         sweep_dir: the sweep's directory.

@@ -337,8 +337,10 @@ def _limits(panels: list[_Panel], times: np.ndarray, ref: float) -> tuple[np.nda
 
 
 def drawn_title(title: str, names: list[str], shown: list[str]) -> str:
-    """A comparison's title (:func:`flockgp.cli.messages.label`) naming only the variants
-    drawn: ``...: learning vs known, nominal; ...`` -> ``...: learning vs nominal; ...``.
+    """A comparison's title that names only the variants drawn.
+
+    ``...: learning vs known, nominal; ...`` (:func:`flockgp.cli.messages.label`) becomes
+    ``...: learning vs nominal; ...``.
 
     Args:
         title: the comparison's title.

@@ -98,7 +98,8 @@ def trajectory_axes(
         legend: draw the legend in the axes (False: the caller draws one for several axes).
 
     Returns:
-        The legend's handles: the agents (up to ten), start, final formation, desired shape.
+        list: the legend's handles (the agents, up to ten; start; final formation; desired
+        shape).
     """
     q = res.q[:, member].cpu().numpy()  # (R, n, d)
     edges = res.framework.edges.numpy()

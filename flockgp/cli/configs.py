@@ -208,6 +208,7 @@ class ScheduleConf:
     update_every: float = MISSING
     first_update: Optional[float] = MISSING  # noqa: UP045
     refit_growth: Optional[float] = MISSING  # noqa: UP045
+    refit_every: Optional[int] = MISSING  # noqa: UP045
 
 
 @dataclass
@@ -262,6 +263,7 @@ class VarianceConf:
     threshold: float = MISSING
     acquire_until: Optional[float] = MISSING  # noqa: UP045
     warmup: int = MISSING
+    replace: str = MISSING
 
 
 # ----------------------------------------------------------------------------- sim, bound, viz

@@ -347,11 +347,19 @@ class Variance(OnlineDataset):
             says: hyperparameters fitted on a few nearly equal inputs can put the whole signal
             in the noise, and a posterior std that is then small everywhere would refuse every
             later sample.
+        replace: which stored point a full data set replaces: ``"loo"``, the smallest
+            leave-one-out variance (the point the others predict best, the most redundant);
+            ``"oldest"``, the earliest sample; ``"largest_std"``, the largest leave-one-out
+            variance (the point the others predict worst). Never a point written since the
+            last switch.
 
     Raises:
         ParameterError: a threshold that is not positive, a bad ``acquire_until``, a warmup
-            that is not an integer >= 0 (and :class:`OnlineDataset`'s).
+            that is not an integer >= 0, an unknown ``replace`` (and :class:`OnlineDataset`'s).
     """
+
+    #: the replacement rules of a full data set
+    REPLACE = ("loo", "oldest", "largest_std")
 
     policy = DataPolicy.variance
     needs_posterior = True
@@ -367,7 +375,11 @@ class Variance(OnlineDataset):
         threshold: float = 2.0,
         acquire_until: float | None = None,
         warmup: int = 10,
+        replace: str = "loo",
     ):
+        if replace not in self.REPLACE:
+            raise ParameterError("replace", replace, f"must be one of {list(self.REPLACE)}")
+        self.replace = replace
         self.threshold = check_positive("threshold", threshold)
         self.acquire_until = check_acquire_until(acquire_until)
         if isinstance(warmup, bool) or not isinstance(warmup, int) or warmup < 0:
@@ -424,15 +436,16 @@ class Variance(OnlineDataset):
         """Store each data set's sample where its rule accepts it (:meth:`OnlineDataset.add`).
 
         A data set accepts where ``std`` exceeds ``threshold`` (or during its warmup, or
-        without ``std``); a full one replaces its point of smallest LOO variance, not written
-        since the last switch (none such: it waits).
+        without ``std``); a full one replaces the point that ``replace`` picks among those not
+        written since the last switch (none such: it waits).
 
         Args:
             x: the GP inputs (*batch_shape, p).
             y: the targets (*batch_shape, d).
             t: the sample's time [s].
             std: the posterior std at x (*batch_shape,) in noise stds; None: accept all.
-            loo: ``loo()`` -> the LOO variances (*batch_shape, m) of the stored points.
+            loo: ``loo()`` -> the LOO variances (*batch_shape, m) of the stored points (not
+                called where ``replace`` is ``"oldest"``).
 
         Returns:
             True if any data set stored its sample.
@@ -450,11 +463,15 @@ class Variance(OnlineDataset):
         slot = self._count.clone()
         replace = accept & full
         if bool(replace.any()):
-            if loo is None:
-                raise ValueError("Variance.add: a full data set needs the LOO variances")
+            # the lowest score goes: the LOO variance, the sample time, or minus the variance
             score = torch.full(self._tt.shape, math.inf, dtype=self._X.dtype, device=self._X.device)
-            known = loo().to(score)
-            score[..., : known.shape[-1]] = known
+            if self.replace == "oldest":
+                score = self._tt.to(score).nan_to_num(math.inf)
+            else:
+                if loo is None:
+                    raise ValueError("Variance.add: a full data set needs the LOO variances")
+                known = loo().to(score)
+                score[..., : known.shape[-1]] = known if self.replace == "loo" else -known
             score = score.masked_fill(self._fresh, math.inf)
             best, where = score.min(-1)
             accept = accept & ~(full & ~torch.isfinite(best))  # every slot is fresh: wait

@@ -107,16 +107,21 @@ class Schedule:
             switch); the other switches recompute the posterior only. None: the kind's
             (:attr:`flockgp.gp.model.GPModel.refit_growth`: 2 for the exact GP, 1 for the
             sparse kinds).
+        refit_every: refit at every ``refit_every``-th switch instead (counted from the last
+            fit), whatever the data's growth; None: by ``refit_growth``. The budget's first
+            filling and the last switch refit under either rule.
 
     Raises:
         ParameterError: naming the field at fault: periods that are not positive, a
-            first_update < 0, a refit_growth < 1.
+            first_update < 0, a refit_growth < 1, a refit_every that is not an integer >= 1,
+            or both refit_growth and refit_every given.
     """
 
     sample_every: float = 0.025
     update_every: float = 0.05
     first_update: float | None = 0.05
     refit_growth: float | None = None
+    refit_every: int | None = None
 
     def __post_init__(self):
         self.sample_every = check_positive("sample_every", self.sample_every)
@@ -130,6 +135,14 @@ class Schedule:
             self.refit_growth = check_positive("refit_growth", self.refit_growth)
             if self.refit_growth < 1.0:
                 raise ParameterError("refit_growth", self.refit_growth, "must be >= 1 or null")
+        if self.refit_every is not None:
+            k = self.refit_every
+            if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+                raise ParameterError("refit_every", k, "must be an integer >= 1 or null")
+            if self.refit_growth is not None:
+                raise ParameterError(
+                    "refit_every", k, "sets the refits by switches: leave refit_growth null"
+                )
 
 
 def _scoped(prefix: str, factory, **kwargs):
@@ -267,6 +280,7 @@ class GPLearner:
         self._m_fitted = 0  # data width at the last hyperparameter fit
         self._accepted_at_fit = self.data.accepted.clone()
         self._fitted_full = self._fitted_final = False
+        self._switches_at_fit = 0  # switches done at the last hyperparameter fit
         self._t_last: float | None = None  # time of the last measurement
         return self
 
@@ -429,9 +443,15 @@ class GPLearner:
             return False
         new = int((data.accepted - self._accepted_at_fit).max())
         final = not data.acquiring(t + self.schedule.sample_every)  # the data change no more
+        every = self.schedule.refit_every
+        grown = (
+            self._m_fitted + new >= self.refit_growth * self._m_fitted
+            if every is None
+            else len(self.switch_times) + 1 - self._switches_at_fit >= every
+        )
         hyper = (
             self._m_fitted == 0
-            or self._m_fitted + new >= self.refit_growth * self._m_fitted
+            or grown
             or (data.full and not self._fitted_full)
             or (final and not self._fitted_final)
         )
@@ -440,6 +460,7 @@ class GPLearner:
         if len(self.model.fit_times) > fits:
             self._m_fitted, self._accepted_at_fit = m, data.accepted.clone()
             self._fitted_full, self._fitted_final = data.full, final
+            self._switches_at_fit = len(self.switch_times) + 1
         _ = self.model.frozen  # the new posterior, built before the loop's next (compiled) step
         self._v_switched = data.version
         data.mark_switched()

@@ -351,3 +351,22 @@ def test_every_group_has_options():
     for group in GROUPS:
         if group != "experiment":
             assert options(group), group
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [["gp/data=variance", "gp.data.replace=oldest"], ["gp.schedule.refit_every=3"],
+     ["gp/data=variance", "gp.data.replace=largest_std", "gp.schedule.refit_every=2"]],
+)  # fmt: skip
+def test_the_policy_and_schedule_choices_reach_the_learner(overrides):
+    from flockgp.run import run_variants
+
+    cfg = compose_config([*overrides, "sim.T=0.3", "compare=[]", "gp.budget=8",
+                          "gp.fit.iters=2", "gp.fit.warm_iters=1", "~bound"])  # fmt: skip
+    learner = run_variants(cfg)["learning"].controller.learner
+    for item in overrides:
+        key, value = item.split("=")
+        if key == "gp.data.replace":
+            assert learner.data.replace == value
+        if key == "gp.schedule.refit_every":
+            assert learner.schedule.refit_every == int(value)

@@ -164,9 +164,12 @@ def _brute_force_loo(model, X) -> np.ndarray:
     return out
 
 
-def test_replacement_removes_the_smallest_loo_variance_point(gen):
+@pytest.mark.parametrize("replace", ["loo", "largest_std", "oldest"])
+def test_replacement_removes_the_point_its_rule_picks(gen, replace):
+    """loo: the smallest leave-one-out variance (numpy's, refitted without each point);
+    largest_std: the largest; oldest: the first sample."""
     budget = 7
-    learner = _learner("variance", budget, threshold=1e-9)
+    learner = _learner("variance", budget, threshold=1e-9, replace=replace)
     for k in range(budget):
         v = 2.0 * torch.rand(2, 2, 2, generator=gen, dtype=DT) - 1.0
         x = torch.stack((torch.zeros_like(v), v), -2)
@@ -182,8 +185,15 @@ def test_replacement_removes_the_smallest_loo_variance_point(gen):
     assert learner.measure(1.025, torch.stack((torch.zeros_like(v), v), -2), torch.sin(v))
     changed = (learner.data.X != before).any(-1)  # (n, B, m)
     assert changed.sum(-1).tolist() == [[1, 1], [1, 1]]  # one slot per data set
-    np.testing.assert_array_equal(changed.int().argmax(-1).numpy(), ref.argmin(-1))
+    want = {"loo": ref.argmin(-1), "largest_std": ref.argmax(-1), "oldest": np.zeros((2, 2))}
+    np.testing.assert_array_equal(changed.int().argmax(-1).numpy(), want[replace])
     assert int(learner.data.count.min()) == budget
+
+
+def test_an_unknown_replacement_rule_names_its_key():
+    with pytest.raises(ParameterError) as info:
+        Variance((2, 2), 2, 2, budget=4, replace="newest")
+    assert info.value.param == "replace" and "oldest" in str(info.value)
 
 
 @pytest.mark.parametrize("kind", ["sgpr", "svgp"])

@@ -202,6 +202,36 @@ def _stream(learner, gen, seconds=10.0, every=0.05):
         yield t
 
 
+@pytest.mark.parametrize("every", [1, 3, 4])
+def test_refit_every_kth_switch(every, gen):
+    """Schedule(refit_every=K): the hyperparameters are fitted at the first switch and then at
+    every K-th one, and on the budget's first filling."""
+    schedule = Schedule(update_every=0.1, sample_every=0.05, refit_every=every)
+    learner = GPLearner(budget=40, fit=FitOptions(iters=2, warm_iters=1), seed=0,
+                        schedule=schedule).bind(2, 1, 2)  # fmt: skip
+    fitted, full = [], []
+    for t in _stream(learner, gen, seconds=3.0):
+        fits = len(learner.model.fit_times)
+        if learner.maybe_switch(t):
+            fitted.append(len(learner.model.fit_times) > fits)
+            full.append(learner.data.full)
+    filled = full.index(True)  # the switch at which the budget first is full
+    want = [k % every == 0 or k == filled for k in range(len(fitted))]
+    assert len(fitted) >= 10 and fitted == want, (fitted, want)
+
+
+@pytest.mark.parametrize(
+    ("kw", "key"),
+    [({"refit_every": 0}, "refit_every"), ({"refit_every": 2.5}, "refit_every"),
+     ({"refit_every": True}, "refit_every"),
+     ({"refit_every": 2, "refit_growth": 2.0}, "refit_every")],
+)  # fmt: skip
+def test_bad_refit_every_names_its_key(kw, key):
+    with pytest.raises(ParameterError) as info:
+        Schedule(**kw)
+    assert info.value.param == key
+
+
 @pytest.mark.parametrize(("kind", "every_switch"), [("exact", False), ("sgpr", True),
                                                     ("svgp", True)])  # fmt: skip
 def test_a_kind_refits_on_its_own_schedule_where_none_is_named(kind, every_switch, gen):

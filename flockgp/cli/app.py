@@ -71,7 +71,12 @@ from flockgp.study import report, sweep
 # a run dir's name: its overrides, shortened (conf/config.yaml's hydra.run.dir)
 if not OmegaConf.has_resolver("flockgp_tag"):
     OmegaConf.register_new_resolver(
-        "flockgp_tag", lambda: run_tag(HydraConfig.get().overrides.task), use_cache=False
+        "flockgp_tag",
+        lambda: run_tag(
+            HydraConfig.get().overrides.task,
+            named=[str(HydraConfig.get().runtime.choices.get(g)) for g in ("graph", "controller")],
+        ),
+        use_cache=False,
     )
 
 __all__ = [

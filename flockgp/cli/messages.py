@@ -23,13 +23,14 @@ UNNAMED = ("graph", "controller", "figures", "figure_format", "progress", "verbo
 TAG_LENGTH = 60
 
 
-def run_tag(overrides) -> str:
+def run_tag(overrides, named=()) -> str:
     """What a run dir's name adds to its graph and controller: the command line's overrides,
     shortened (``kernel=matern gp.budget=25 gp/data=variance`` -> ``-matern-b25-variance``);
     the full list is in the run's ``.hydra/overrides.yaml``.
 
     Args:
         overrides: the overrides as given (``key=value`` strings, Hydra's task overrides).
+        named: parts the name holds already (its graph and controller): left out.
 
     Returns:
         ``""`` (no override that names a difference), or ``-`` and the parts joined by ``-``.
@@ -39,15 +40,17 @@ def run_tag(overrides) -> str:
         key, sep, value = str(item).lstrip("+~").partition("=")
         if not sep or key.startswith("hydra") or key in UNNAMED:
             continue
+        name = key.rsplit(".", 1)[-1].rsplit("/", 1)[-1]
         if key in SHORT_KEYS:
             part = f"{SHORT_KEYS[key]}{value}"
+        elif value.lower() in ("true", "false"):  # viz.animate=true: animate
+            part = name if value.lower() == "true" else f"no_{name}"
         elif "/" in key or key in GROUPS:  # a group's option (kernel=matern, gp/data=variance)
             part = value
         else:  # another key: its last name and value, or the name alone for a long value
-            name = key.rsplit(".", 1)[-1]
             part = f"{name}{value}" if len(value) <= 12 else name
         part = re.sub(r"[^A-Za-z0-9_.+]+", "_", part).strip("_")
-        if part and part not in parts:
+        if part and part not in parts and part not in named:
             parts.append(part)
     tag = ""
     for k, part in enumerate(parts):

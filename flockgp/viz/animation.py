@@ -42,7 +42,7 @@ HEAD = 0.22  # arrowhead length / arrow length
 TRAIL = 0.1  # each agent's trail: this fraction of the horizon
 PANEL_INCHES = (4.8, 5.0)  # one panel; 384 x 400 pixels at 80 dpi
 ZOOM = 1.08  # of the 3D box in its panel
-V_COLOR, F_COLOR, P_COLOR = "k", "tab:red", "tab:cyan"
+V_COLOR, F_COLOR, P_COLOR = "tab:purple", "tab:red", "tab:cyan"
 DASHED = (0, (2, 2))
 AXES = "xyz"
 
@@ -100,7 +100,7 @@ def _arrow_segments(p: np.ndarray, vec: np.ndarray, camera, cap: float) -> np.nd
     )
 
 
-def _legend(ax, sv: float, sf: float | None, model: bool, ref: float) -> None:
+def _legend(ax, sv: float, sf: float | None, model: bool, ref: float):
     """What each mark is, and the panel's arrow scales in plain words: what an arrow as long
     as ``ref`` (the largest desired distance, an edge) stands for."""
 
@@ -119,10 +119,11 @@ def _legend(ax, sv: float, sf: float | None, model: bool, ref: float) -> None:
     handles = [Line2D([], [], color=c, ls=ls, lw=lw, label=lab) for c, ls, lw, lab in items]
     agents = Line2D([], [], ls="", marker="o", color="tab:blue", markeredgecolor="k",
                     label="agents (trail: last 10% of the run)")  # fmt: skip
-    ax.legend(
+    legend = ax.legend(
         handles=[agents, *handles], fontsize=8, loc="upper left", bbox_to_anchor=(0.0, 0.97),
-        framealpha=0.75,
+        framealpha=0.85,
     )  # fmt: skip
+    return legend
 
 
 class _Panel:
@@ -162,7 +163,10 @@ class _Panel:
         for a in self.dynamic:
             a.set_animated(True)
         ax.set_title(name, fontsize=11, pad=14 if centred else 2)
-        _legend(ax, self.sv, self.sf if np.any(self.f != 0) else None, self.model, ref)
+        self.legend = _legend(
+            ax, self.sv, self.sf if np.any(self.f != 0) else None, self.model, ref
+        )
+        self.legend.set_animated(True)  # drawn after the agents and arrows, at each frame
         for c in AXES[: self.dim]:
             label = f"{c} - {c}_bar [{LENGTH}]" if centred else f"{c} [{LENGTH}]"
             getattr(ax, f"set_{c}label")(label, fontsize=8, labelpad=-2)
@@ -212,6 +216,7 @@ class _Panel:
             if self.dim == 3 and hasattr(a, "do_3d_projection"):
                 a.do_3d_projection()
             self.ax.draw_artist(a)
+        self.ax.draw_artist(self.legend)
 
 
 def animate(

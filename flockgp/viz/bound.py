@@ -86,12 +86,13 @@ def bound_figure(
             r = _scalar(radius)
             if r is None or not np.isfinite(r):
                 continue
-            fails = holds.get(f"{key}_{rule}") is False
-            label = f"{name}, {rule}: {r:.3g}" + (" FAILS" if fails else "")
+            verdict = holds.get(f"{key}_{rule}")
+            fails = verdict is False
+            label = f"{name}, {rule}: {r:.3g}" + {True: " holds", False: " FAILS"}.get(verdict, "")
             ax.axhline(r, color=color, lw=lw * (2 if fails else 1), ls=ls, label=label)
         te = t_eps.get(rule) if isinstance(t_eps, Mapping) else None
         if te is not None:  # slightly apart, so that equal times stay visible
-            shift = 0.004 * (t[-1] - t[0]) * list(b_per_rule).index(rule)
+            shift = 0.004 * (t[-1] - t[0]) * (1 + list(b_per_rule).index(rule))
             ax.axvline(
                 te + shift, color=color, lw=0.9, ls=":", label=f"T_epsilon, {rule}: {te:.3g} s"
             )
@@ -104,8 +105,8 @@ def bound_figure(
     ax.set_ylabel("|(e, delta)|")
     head = (
         "|(e, delta)| against the paper's b (solid), its gain-aware radius (dashed)\n"
-        "and the bound proven for law (17) (dash-dot); dotted: T_epsilon; FAILS: the late\n"
-        "|(e, delta)| (the second half after the last switch) exceeds that radius"
+        "and the bound proven for law (17) (dash-dot); dotted: T_epsilon; holds / FAILS:\n"
+        "the late |(e, delta)| (the second half after the last switch) lies inside / outside"
     )
     ax.set_title(head + ("\n" + title.replace("; ", "\n", 1) if title else ""), fontsize=9)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))

@@ -168,10 +168,10 @@ def trajectories_figure(res, title: str = "", member: int = 0) -> Figure:
     Returns:
         The Figure.
     """
-    fig = Figure(figsize=(6.5, 5.5), layout="constrained")
+    fig = Figure(figsize=(6.8, 6.0), layout="constrained")
     ax = _traj_ax(fig, (1, 1, 1), res.q.shape[-1])
     trajectory_axes(ax, res, _member(res, member).removeprefix("| ") or None, member)
-    fig.suptitle(_wrap(title), fontsize=9)
+    fig.suptitle(_wrap(f"{title} | {res.controller}".strip(" |")), fontsize=9)
     return fig
 
 
@@ -374,28 +374,34 @@ def compare_figures(results: dict, title: str = "", member: int = 0) -> dict[str
     traj.legend(handles=handles, fontsize=7, loc="outside right center", framealpha=0.6)
     head = f"{title} | trajectories at one scale {_member(first, member)}".strip()
     traj.suptitle(_wrap(head), fontsize=9)
-    fig = Figure(figsize=(14, 4.4), layout="constrained")
-    axs = fig.subplots(1, 3)
+    fig = Figure(figsize=(14, 7.6), layout="constrained")
+    axs = fig.subplots(2, 3).ravel()
+    logs = ("lyapunov_normalized", "velocity_disagreement", "shape_error")  # log axes
     for name, res in results.items():
         s = {k: v.cpu().numpy() for k, v in series(res).items()}
         t = res.t.cpu().numpy()
         color, ls = _style(name)
-        _series_plot(axs[0], t, s["lyapunov_normalized"], member, color=color, ls=ls, label=name)
+        for ax, key in zip(axs, logs, strict=False):
+            _series_plot(ax, t, s[key], member, color=color, ls=ls, label=name)
         speed = np.linalg.norm(s["mean_velocity"][:, member], axis=-1)
-        axs[1].plot(t, speed, color=color, ls=ls, label=name)
+        axs[3].plot(t, speed, color=color, ls=ls, label=name)
         _series_plot(
-            axs[2], t, s["mean_neighbour_distance"], member, color=color, ls=ls, label=name
+            axs[4], t, s["mean_neighbour_distance"], member, color=color, ls=ls, label=name
         )
-    axs[0].set_yscale("log")
+    for ax in axs[:3]:
+        ax.set_yscale("log")
     labels = [
         ("normalized Lyapunov function", "V / V(0)"),
+        ("velocity disagreement", f"|delta| [{SPEED}]"),
+        ("squared-distance error", f"|e| [{LENGTH}^2]"),
         ("speed of the flock's average velocity", f"|v_bar| [{SPEED}]"),
         ("average neighbour distance", f"mean |z_k| [{LENGTH}]"),
     ]
-    for ax, (head, ylabel) in zip(axs, labels, strict=True):
+    for ax, (head, ylabel) in zip(axs, labels, strict=False):
         ax.set(title=head, ylabel=ylabel, xlabel="t [s]")
         ax.title.set_fontsize(9)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, framealpha=0.6)
+    fig.delaxes(axs[5])
     fig.suptitle(_wrap(f"{title} {_member(first, member)}".strip()), fontsize=9)
     return {"compare_trajectories": traj, "compare_metrics": fig}

@@ -117,10 +117,11 @@ def animation_panels(names) -> list[str]:
         names: the run's variant names, the main one first.
 
     Returns:
-        ``["nominal", main]`` where a nominal variant ran beside the main one, else ``[main]``.
+        ``[main, "nominal"]`` where a nominal variant ran beside the main one (the order of
+        the comparison figures), else ``[main]``.
     """
     names = list(names)
-    return ["nominal", names[0]] if "nominal" in names[1:] else names[:1]
+    return [names[0], "nominal"] if "nominal" in names[1:] else names[:1]
 
 
 def animation_format(path, format=None) -> AnimationFormat:

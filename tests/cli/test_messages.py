@@ -53,14 +53,16 @@ def test_without_elapsed_the_end_line_counts_the_loops():
         (["kernel=matern", "gp.budget=25", "gp/data=variance"], "-matern-b25-variance"),
         (["graph=six", "controller=nominal", "figures=false", "hydra.run.dir=x"], ""),
         (["experiment=six", "graph=six"], "-six"),  # a part once
+        (["experiment=tetra", "kernel=rq"], "-rq"),  # the graph's name is in the dir already
         (["sim.T=0.3", "seed=2", "controller.k_v=2"], "-T0.3-seed2-k_v2"),
         (["graph=custom", "graph.shape=[[0,0],[400,0],[200,300]]"], "-shape"),  # long: its name
         (["+sedd=3", "~bound"], "-sedd3"),  # an added key; a deletion names nothing
+        (["viz.animate=true", "figures=false", "sim.record_std=false"], "-animate-no_record_std"),
         ([f"controller.k_{i}=1234567890" for i in range(9)], "-k_01234567890-k_11234567890"
          "-k_21234567890-k_31234567890-+5"),
     ],
 )  # fmt: skip
 def test_a_run_dir_is_named_by_its_overrides_shortened(overrides, want):
-    tag = run_tag(overrides)
+    tag = run_tag(overrides, named=["tetra", "learning"])
     assert tag == want and len(tag) <= 64
     assert all(c.isalnum() or c in "-_.+" for c in tag)

@@ -67,7 +67,7 @@ def test_frames_are_spread_evenly(records, frames):
 
 
 def test_panels_put_nominal_beside_the_main_run():
-    assert animation_panels(["learning", "known", "nominal"]) == ["nominal", "learning"]
+    assert animation_panels(["learning", "known", "nominal"]) == ["learning", "nominal"]
     assert animation_panels(["learning", "known"]) == ["learning"]
     assert animation_panels(["nominal"]) == ["nominal"]
 
@@ -113,11 +113,11 @@ def test_a_run_that_stopped_early_holds_its_last_record(results, tmp_path, monke
     anim.animate(arrays, tmp_path / "a.gif", frames=6, dpi=40)
     frames = _Recorder.frames
     top, half = int(0.15 * frames[0].shape[0]), frames[0].shape[1] // 2  # below the time
-    left = [f[top:, :half] for f in frames]
-    right = [f[top:, half:] for f in frames]
-    assert all(np.array_equal(left[2], x) for x in left[3:])  # records 80.. : held at 60
-    assert not np.array_equal(left[1], left[2])  # 40 -> 60 still moved
-    assert all(not np.array_equal(a, b) for a, b in zip(right, right[1:], strict=False))
+    left = [f[top:, :half] for f in frames]  # the learning panel (the main run, first)
+    right = [f[top:, half:] for f in frames]  # the nominal one
+    assert all(np.array_equal(right[2], x) for x in right[3:])  # records 80.. : held at 60
+    assert not np.array_equal(right[1], right[2])  # 40 -> 60 still moved
+    assert all(not np.array_equal(a, b) for a, b in zip(left, left[1:], strict=False))
 
 
 def test_trajectory_arrays_and_results_draw_the_same(results, tmp_path):
@@ -147,8 +147,8 @@ def test_predicted_force_only_where_a_model_runs(results, tmp_path, monkeypatch)
     assert not np.any(results["nominal"].f_pred.numpy())
     counts = _cyan_counts(results, tmp_path / "a.gif", monkeypatch)
     assert len(counts) == 6
-    assert all(left == 0 and right > 10 for left, right in counts), counts
-    assert len({right for _, right in counts}) > 1  # not the legend alone
+    assert all(left > 10 and right == 0 for left, right in counts), counts
+    assert len({left for left, _ in counts}) > 1  # not the legend alone
     arrays = {name: trajectory_arrays(r) for name, r in results.items()}
     arrays["learning"]["f_pred"] = np.zeros_like(arrays["learning"]["f_pred"])
     assert _cyan_counts(arrays, tmp_path / "b.gif", monkeypatch) == [(0, 0)] * 6
@@ -214,7 +214,7 @@ def test_viz_config_refuses(key, value):
 @pytest.mark.parametrize(
     ("names", "shown", "want"),
     [
-        (["learning", "known", "nominal"], ["nominal", "learning"], "learning vs nominal"),
+        (["learning", "known", "nominal"], ["learning", "nominal"], "learning vs nominal"),
         (["learning", "known"], ["learning"], "learning"),
     ],
 )

@@ -68,10 +68,13 @@ def test_a_failing_radius_is_marked_and_each_t_epsilon_labelled(holds, failing):
     lines = fig.axes[0].get_lines()
     labels = {line.get_label() for line in lines}
     assert {label for label in labels if label.endswith("FAILS")} == failing
+    holding = {label for label in labels if label.endswith(" holds")}
+    verdicts = (holds.get("bound_holds"), holds.get("bound_holds_gain_aware"))
+    assert len(holding) == sum(v is True for v in verdicts)  # fiedler's b and law (17): none
     for line in lines:  # a failing radius is drawn twice as thick as its kind
         if line.get_label() in failing:
             assert line.get_linewidth() >= 2.0
     # both T_epsilon lines are labelled, and drawn apart although their times are equal
     assert {"T_epsilon, fiedler: 2 s", "T_epsilon, chowdhury: 2 s"} <= labels
     xs = [line.get_xdata()[0] for line in lines if line.get_label().startswith("T_epsilon")]
-    assert len(set(xs)) == 2 and all(abs(x - 2.0) < 0.05 for x in xs)
+    assert len(set(xs)) == 2 and all(0 < x - 2.0 < 0.05 for x in xs)  # off the switch line

@@ -54,16 +54,27 @@ def test_every_module_has_an_api_page_with_its_public_names(site):
             "flockgp.report",
         )
         for public in (n for n in getattr(mod, "__all__", []) if not n.startswith("_")):
-            # a module documents each of its names (its anchor); a package links them
-            assert (public in html) if exports else f'id="{name}.{public}"' in html, (name, public)
+            # a module documents each of its names (its anchor); a package links each to the
+            # module that defines it
+            obj = getattr(mod, public)
+            home = getattr(obj, "__module__", None) or name
+            target = f"{home}.{getattr(obj, '__qualname__', public)}"
+            if not exports:  # documented here, re-exports too
+                assert f'id="{name}.{public}"' in html, (name, public)
+            elif home != name:  # a link to where it is documented
+                assert f'#{target}"' in html, (name, public, target)
+            else:
+                assert public in html, (name, public)
 
 
 @pytest.mark.slow
 def test_the_cli_reference_names_every_group_and_key_with_its_default(site):
-    html = (site / "_generated" / "cli_reference.html").read_text()
-    for text in ("gp.budget", "200", "gp.schedule.refit_growth", "graph.n", "henneberg",
-                 "sim.compile", "experiment", "ablation_budget_kernel"):  # fmt: skip
-        assert text in html, text
+    assert (site / "_generated" / "cli_reference.html").exists()
+    page = (ROOT / "docs" / "_generated" / "cli_reference.md").read_text()  # as built
+    for text in ("- `gp.budget` = `200`:", "- `gp.schedule.refit_growth` = `null`:",
+                 "- `graph.n` = `6` (`henneberg` only):", "- `sim.compile` = `auto`:",
+                 "## `experiment`", "- `ablation_budget_kernel`:"):  # fmt: skip
+        assert text in page, text
 
 
 @pytest.mark.slow

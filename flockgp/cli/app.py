@@ -350,8 +350,10 @@ def run(overrides: list[str] | tuple[str, ...] = (), out_dir: str | Path | None 
 def _speaking():
     """The CLI's lines on stderr for the duration, unless the caller handles them."""
     logger = logging.getLogger("flockgp")
-    shown = any(
-        isinstance(h, logging.StreamHandler) and h.stream in (sys.stderr, sys.stdout)
+    shown = logger.isEnabledFor(logging.INFO) and any(  # a basicConfig() at INFO or below
+        isinstance(h, logging.StreamHandler)
+        and h.stream in (sys.stderr, sys.stdout)
+        and h.level <= logging.INFO
         for h in logging.getLogger().handlers
     )
     if logger.handlers or shown:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import re
 
 from flockgp.cli.help import GROUPS
+from flockgp.rundir import NOT_IDENTITY
 
 __all__ = ["RATIOS", "end_line", "label", "run_tag", "start_line"]
 
@@ -17,8 +18,7 @@ SHORT_KEYS = {"gp.budget": "b", "sim.T": "T", "sim.batch": "B", "seed": "seed",
               "gp.model.inducing": "M", "graph.n": "n", "graph.dim": "d"}  # fmt: skip
 #: overrides that a run dir's name leaves out: its graph and controller are in it already,
 #: and these change no result (Hydra's own keys neither)
-UNNAMED = ("graph", "controller", "figures", "figure_format", "progress", "verbose", "resume",
-           "threads")  # fmt: skip
+UNNAMED = ("graph", "controller", *NOT_IDENTITY)
 #: the longest tag; a longer one keeps its first parts and says how many it left out
 TAG_LENGTH = 60
 
@@ -78,7 +78,7 @@ def _ratios(main: dict, nominal: dict) -> str:
     out = []
     for name, key in RATIOS:
         a, b = main.get(key), nominal.get(key)
-        if a is not None and b is not None and a > 0:
+        if a is not None and b is not None and a > 0 and b > 0:
             r = b / a
             out.append(f"{name} {r:.3g}x lower" if r >= 1 else f"{name} {1 / r:.3g}x higher")
     return ", ".join(out)
@@ -116,6 +116,19 @@ def end_line(metrics: dict, out_dir, elapsed: float | None = None) -> str:
     return f"done in {wall:.1f} s: " + " | ".join(parts) + where
 
 
+def _policy(target: str) -> str:
+    """A data policy's name, as metrics.json's ``gp.policy`` gives it (the class's ``policy``;
+    a class of the user's without one: its name)."""
+    import importlib
+
+    module, _, name = target.rpartition(".")
+    try:
+        policy = getattr(getattr(importlib.import_module(module), name), "policy", None)
+    except (ImportError, AttributeError, ValueError):  # refused where the learner is built
+        policy = None
+    return str(getattr(policy, "value", policy or target.rsplit(".", 1)[-1].lower()))
+
+
 def label(cfg, graph, disturbance: str, learns: bool | None = None, compare=None) -> str:
     """What a run is, in one line: scenario, controllers, the GP setting (where ``learns``;
     None: where any variant learns), sizes and horizon; ``compare``: the variants that run
@@ -126,8 +139,7 @@ def label(cfg, graph, disturbance: str, learns: bool | None = None, compare=None
     if "nu" in cfg.kernel:
         kernel += f" {cfg.kernel.nu}"
     kind = str(cfg.gp.model._target_).rsplit(".", 1)[-1].lower()
-    data = str(cfg.gp.data._target_).rsplit(".", 1)[-1]
-    policy = "first" if data == "OnlineDataset" else data.lower()
+    policy = _policy(str(cfg.gp.data._target_))
     gp = f"; {kernel} kernel, {kind} GP, budget {cfg.gp.budget}, data {policy}"
     if learns is None:
         learns = cfg.controller.get("learner") is not None or "learning" in others

@@ -53,7 +53,7 @@ from flockgp.gp.linalg import latent_variance, masked_gram, robust_cholesky
 from flockgp.gp.posterior import FrozenPosterior, pad_points
 from flockgp.gp.transforms import DataTransform
 
-__all__ = ["FIT_CHUNK_BYTES", "GPModel", "ModelKind"]
+__all__ = ["FIT_CHUNK_BYTES", "GPModel", "ModelKind", "make_model"]
 
 #: the most bytes of matrices that one chunk of a fit holds (:meth:`GPModel.fit_bytes`): it
 #: trades memory for speed, bounding a fit's peak memory whatever the number of agents while

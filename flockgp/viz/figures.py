@@ -257,6 +257,9 @@ def _force_limits(real: np.ndarray, predicted: np.ndarray) -> tuple[float, float
     first data (zero, no model yet) left out, with a margin."""
     started = np.flatnonzero(predicted != 0)
     shown = np.concatenate([real, predicted[started[0] :] if started.size else predicted[:0]])
+    shown = shown[np.isfinite(shown)]  # a diverged run's last records
+    if not shown.size:
+        return -1.0, 1.0
     lo, hi = float(shown.min()), float(shown.max())
     pad = 0.08 * (hi - lo) if hi > lo else max(1.0, 0.1 * abs(hi))
     return lo - pad, hi + pad
@@ -343,7 +346,10 @@ def _compare_size(limits: list[tuple[float, float]], panels: int) -> tuple[float
     pushed far along one axis gets tall or wide panels, not blank ones), plus the legend."""
     if len(limits) == 3:
         return 5.2 * panels + 1.6, 5.0
-    aspect = (limits[1][1] - limits[1][0]) / (limits[0][1] - limits[0][0])
+    (x0, x1), (y0, y1) = limits
+    if not (x1 > x0 and y1 > y0):  # a flock at one point, or limits not finite
+        return 5.2 * panels + 1.8, 5.0
+    aspect = (y1 - y0) / (x1 - x0)
     height = 4.6 if aspect >= 1 else max(2.4, 5.6 * aspect)
     width = min(6.0, max(1.8, height / aspect))
     return width * panels + 1.8, height + 1.0

@@ -17,6 +17,7 @@ from matplotlib.ticker import NullLocator
 
 from flockgp.artifacts import atomic_write
 from flockgp.study.values import number, short, sort_key
+from flockgp.viz.figures import ACCELERATION, LENGTH, SPEED
 
 __all__ = ["UNITS", "figure_layout", "save_report_figures"]
 
@@ -24,12 +25,12 @@ MAX_LINES = 8  # more groups of one key than this are drawn as points of one col
 MARKERS = "os^vDP"  # a second categorical key: one marker each (colour: the first key)
 #: the units of the report's metrics, in their y labels (the scenario's length unit, seconds)
 UNITS = {
-    "velocity_disagreement_final": "length/s",
-    "shape_error_final": "length^2",
-    "mean_velocity_drift": "length/s",
-    "force_rmse_disturbed": "length/s^2",
-    "force_rmse": "length/s^2",
-    "min_distance": "length",
+    "velocity_disagreement_final": SPEED,
+    "shape_error_final": f"{LENGTH}^2",
+    "mean_velocity_drift": SPEED,
+    "force_rmse_disturbed": ACCELERATION,
+    "force_rmse": ACCELERATION,
+    "min_distance": LENGTH,
     "settling_time": "s",
 }
 LOG_SPAN = 10.0  # a positive axis spanning more than this factor is drawn in log scale

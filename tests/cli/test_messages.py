@@ -32,6 +32,13 @@ def test_the_end_line_compares_the_main_run_with_the_nominal_law(learning, nomin
     assert line.endswith("; artifacts in out")
 
 
+def test_no_ratio_of_a_zero_and_no_crash():
+    """A flock at rest: the nominal law's |delta| and drift are 0; no ratio is printed."""
+    metrics = {"controller": "learning", **_metrics(0.2, 10.0)}
+    metrics["compare"] = {"nominal": _metrics(0.0, 0.0)}
+    assert " vs nominal" not in end_line(metrics, None)
+
+
 @pytest.mark.parametrize("where", ["main", "nominal"])
 def test_no_ratio_where_a_run_did_not_end_ok(where):
     metrics = {"controller": "learning", **_metrics(0.2, 10.0, "diverged" * (where == "main"))}

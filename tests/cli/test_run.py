@@ -284,3 +284,18 @@ def test_the_python_run_says_what_it_does_as_the_cli_does(capsys, caller_logs):
         lines = [line for line in err.splitlines() if line.startswith("flockgp: ")]
         assert lines[0].startswith("flockgp: start: graph triangle") and "done in" in lines[-1]
     assert not logger.handlers  # nothing left behind
+
+
+def test_the_python_run_speaks_after_a_plain_basic_config(capsys, monkeypatch):
+    """logging.basicConfig() (a root handler at WARNING) shows no INFO line of flockgp's: the run
+    still prints its lines."""
+    import logging
+
+    from flockgp.run import run
+
+    root = logging.getLogger()
+    handler = logging.StreamHandler(sys.stderr)
+    monkeypatch.setattr(root, "handlers", [*root.handlers, handler])
+    run(["graph=triangle", "sim.T=0.2", "gp.budget=8", "gp.fit.iters=2", "compare=[]"])
+    err = capsys.readouterr().err
+    assert "flockgp: start: graph triangle" in err and "flockgp: done in" in err

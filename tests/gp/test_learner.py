@@ -220,6 +220,26 @@ def test_refit_every_kth_switch(every, gen):
     assert len(fitted) >= 10 and fitted == want, (fitted, want)
 
 
+def test_refit_every_counts_from_the_last_fit_a_full_budget_forced(gen):
+    """Window keeps switching once full: the budget's filling forces a fit, and the next one
+    comes K switches after it, not at the next multiple of K."""
+    every = 4
+    schedule = Schedule(update_every=0.1, sample_every=0.05, refit_every=every)
+    learner = GPLearner(budget=11, data=Window, fit=FitOptions(iters=2, warm_iters=1), seed=0,
+                        schedule=schedule).bind(2, 1, 2)  # fmt: skip
+    fitted, full = [], []
+    for t in _stream(learner, gen, seconds=3.0):
+        fits = len(learner.model.fit_times)
+        if learner.maybe_switch(t):
+            fitted.append(len(learner.model.fit_times) > fits)
+            full.append(learner.data.full)
+    filled = full.index(True)
+    assert filled % every != 0  # the forced fit is off the K-grid
+    want = [k in (0, 4) or k == filled or (k > filled and (k - filled) % every == 0)
+            for k in range(len(fitted))]  # fmt: skip
+    assert len(fitted) > filled + every and fitted == want, (fitted, want)
+
+
 @pytest.mark.parametrize(
     ("kw", "key"),
     [({"refit_every": 0}, "refit_every"), ({"refit_every": 2.5}, "refit_every"),

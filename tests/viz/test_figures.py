@@ -64,6 +64,10 @@ def test_the_forces_scale_leaves_out_the_prediction_before_any_data():
     lo, hi = figures._force_limits(real, pred)
     assert 280 < lo < 300 and 311 < hi < 320
     assert figures._force_limits(np.zeros(5), np.zeros(5)) == (-1.0, 1.0)
+    # a diverged run's last records: NaN and inf are left out of the range
+    lo, hi = figures._force_limits(np.array([1.0, 2.0, np.nan]), np.array([0.0, 1.5, np.inf]))
+    assert np.isfinite([lo, hi]).all() and lo < 1.0 and hi > 2.0
+    assert figures._force_limits(np.full(3, np.nan), np.full(3, np.nan)) == (-1.0, 1.0)
 
 
 def test_u_and_f_are_told_apart_in_the_legend(runs):
@@ -75,7 +79,8 @@ def test_u_and_f_are_told_apart_in_the_legend(runs):
 @pytest.mark.parametrize(
     ("limits", "panels", "tall"),
     [([(0, 1000), (-10000, 0)], 3, True), ([(0, 10000), (0, 1000)], 2, False),
-     ([(0, 1), (0, 1)], 1, None), ([(0, 1), (0, 1), (0, 1)], 3, None)],
+     ([(0, 1), (0, 1)], 1, None), ([(0, 1), (0, 1), (0, 1)], 3, None),
+     ([(5, 5), (5, 5)], 2, None), ([(0, float("nan")), (0, 1)], 2, None)],
 )  # fmt: skip
 def test_comparison_panels_take_the_shape_of_the_flocks_extent(limits, panels, tall):
     width, height = figures._compare_size(limits, panels)

@@ -202,6 +202,18 @@ def _stream(learner, gen, seconds=10.0, every=0.05):
         yield t
 
 
+def _fits_at_switches(learner, gen, seconds=3.0) -> tuple[list[bool], list[bool]]:
+    """Stream samples into ``learner`` and offer a switch at each; per switch made, whether it
+    fitted the hyperparameters and whether the budget was full."""
+    fitted, full = [], []
+    for t in _stream(learner, gen, seconds=seconds):
+        fits = len(learner.model.fit_times)
+        if learner.maybe_switch(t):
+            fitted.append(len(learner.model.fit_times) > fits)
+            full.append(learner.data.full)
+    return fitted, full
+
+
 @pytest.mark.parametrize("every", [1, 3, 4])
 def test_refit_every_kth_switch(every, gen):
     """Schedule(refit_every=K): the hyperparameters are fitted at the first switch and then at
@@ -209,12 +221,7 @@ def test_refit_every_kth_switch(every, gen):
     schedule = Schedule(update_every=0.1, sample_every=0.05, refit_every=every)
     learner = GPLearner(budget=40, fit=FitOptions(iters=2, warm_iters=1), seed=0,
                         schedule=schedule).bind(2, 1, 2)  # fmt: skip
-    fitted, full = [], []
-    for t in _stream(learner, gen, seconds=3.0):
-        fits = len(learner.model.fit_times)
-        if learner.maybe_switch(t):
-            fitted.append(len(learner.model.fit_times) > fits)
-            full.append(learner.data.full)
+    fitted, full = _fits_at_switches(learner, gen)
     filled = full.index(True)  # the switch at which the budget first is full
     want = [k % every == 0 or k == filled for k in range(len(fitted))]
     assert len(fitted) >= 10 and fitted == want, (fitted, want)
@@ -227,12 +234,7 @@ def test_refit_every_counts_from_the_last_fit_a_full_budget_forced(gen):
     schedule = Schedule(update_every=0.1, sample_every=0.05, refit_every=every)
     learner = GPLearner(budget=11, data=Window, fit=FitOptions(iters=2, warm_iters=1), seed=0,
                         schedule=schedule).bind(2, 1, 2)  # fmt: skip
-    fitted, full = [], []
-    for t in _stream(learner, gen, seconds=3.0):
-        fits = len(learner.model.fit_times)
-        if learner.maybe_switch(t):
-            fitted.append(len(learner.model.fit_times) > fits)
-            full.append(learner.data.full)
+    fitted, full = _fits_at_switches(learner, gen)
     filled = full.index(True)
     assert filled % every != 0  # the forced fit is off the K-grid
     want = [k in (0, 4) or k == filled or (k > filled and (k - filled) % every == 0)

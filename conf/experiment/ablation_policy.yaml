@@ -4,7 +4,7 @@
 #   python -m flockgp.run -m experiment=ablation_policy hydra/launcher=joblib_cores
 # 2 scenes x 3 budgets x 4 thresholds x 3 replacement rules = 72 jobs, each with the nominal
 # law beside it; the refit schedule and the warmup are the defaults (refits at data doublings,
-# 10 samples), swept by adding e.g. gp.schedule.refit_every=1,4 or gp.data.warmup=0,10. The
+# 5 samples), swept by adding e.g. gp.schedule.refit_every=1,4 or gp.data.warmup=0,10. The
 # data stop at 15 s (Assumption 2). Each disturbance is its graph's own.
 defaults:
   - override /graph: tetra

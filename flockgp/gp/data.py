@@ -374,7 +374,7 @@ class Variance(OnlineDataset):
         device=None,
         threshold: float = 2.0,
         acquire_until: float | None = None,
-        warmup: int = 10,
+        warmup: int = 5,
         replace: str = "loo",
     ):
         if replace not in self.REPLACE:

@@ -36,7 +36,6 @@ extensions = [
     "sphinx.ext.autodoc",
     "sphinx.ext.napoleon",  # the docstrings' Args / Returns sections
     "sphinx.ext.viewcode",
-    "sphinx.ext.intersphinx",
 ]
 source_suffix = {".md": "myst-nb", ".ipynb": "myst-nb"}
 exclude_patterns = ["_build", "**.ipynb_checkpoints"]
@@ -49,13 +48,11 @@ html_title = f"flockgp {release}"
 autodoc_default_options = {"members": True, "show-inheritance": True}
 autodoc_member_order = "bysource"
 autodoc_typehints = "description"
-autodoc_mock_imports: list[str] = []
 napoleon_google_docstring = True
 napoleon_numpy_docstring = False
 napoleon_use_rtype = False
 # the docstrings name torch, gpytorch and numpy types; without their inventories (no network in
-# CI) these stay plain text, which is not an error
-intersphinx_mapping: dict[str, tuple[str, None]] = {}
+# CI, so no intersphinx) these stay plain text, which is not an error
 nitpicky = False
 suppress_warnings = ["myst.header"]  # pages included into others start below level 1
 

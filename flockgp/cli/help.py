@@ -156,6 +156,11 @@ def _show(value) -> str:
     return text if len(text) <= 60 else text[:56] + " ..."
 
 
+def _is_node(key: str, flat: dict) -> bool:
+    """Whether ``key`` is a node of the flat config ``flat`` (it has keys below it)."""
+    return any(k.startswith(f"{key}.") for k in flat)
+
+
 def _option_values(text: str) -> dict[str, object]:
     """{dotted key: value} of one option's yaml, as written (interpolations unresolved)."""
     import yaml
@@ -224,17 +229,13 @@ def reference(defaults: dict | None = None) -> tuple[list[Key], list[Group]]:
             for key, comment in key_comments(texts[name]).items():
                 comments.setdefault(key, comment)
         subgroups = {g.split("/")[-1] for g in GROUPS if g.startswith(f"{group}/")}
-
-        def node(key: str, flat: dict) -> bool:
-            return any(k.startswith(f"{key}.") for k in flat)
-
         # the default's keys, each with its value; then those that only other options have,
         # with the first such option's own value
         shown = {k: Key(f"{prefix}.{k}", comments.get(k, ""), _show(v)) for k, v in values.items()}
         for name in options:
             own = _option_values(texts[name])
             for key in [*own, *key_comments(texts[name])]:
-                if key in shown or node(key, values) or node(key, own) or key.startswith("_"):
+                if key in shown or _is_node(key, values) or _is_node(key, own) or key[0] == "_":
                     continue
                 value = _show(own[key]) if key in own else None
                 # a node of the default's that the yaml interpolates (gp.model.kernel: ${kernel})

@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from enum import Enum
 
+import gpytorch
 import torch
 from linear_operator import to_dense
 from torch import Tensor
@@ -20,7 +21,7 @@ from flockgp.errors import check_choice, check_count, check_positive
 from flockgp.gp.lbfgs import batched_lbfgs
 from flockgp.gp.linalg import jittered_cholesky, masked_gram
 
-__all__ = ["FitOptions", "Optimizer", "batched_lbfgs", "exact_mll", "minimize"]
+__all__ = ["FitOptions", "Optimizer", "batched_lbfgs", "exact_mll", "minimize", "positive_flags"]
 
 
 class Optimizer(str, Enum):
@@ -47,16 +48,20 @@ class FitOptions:
       GPs through its shared line search and curvature pairs: the GPs whose targets are pure
       noise, whose objective keeps rising as the outputscale goes to 0 and the lengthscale to
       infinity, then set the step of all and drive their raw parameters to extreme values,
-      where the kernel matrices are not positive definite in floating point. The line search
-      is the bisection search for the weak Wolfe conditions (``LBFGS_WOLFE``; at most
-      ``LBFGS_LINE_SEARCH_EVALS`` evaluations), which rejects any trial step whose objective
-      or gradient is not finite; its first trial step is the quasi-Newton step 1, at the
-      first iteration (no curvature yet) ``lr * min(1, 1 / |g|_1)``, as torch's. A GP stops
-      at ``LBFGS_TOLERANCE_GRAD`` or ``LBFGS_TOLERANCE_CHANGE``, or when its line search
-      finds no decrease; ``iters`` bounds its iterations and 1.25 ``iters`` its evaluations
-      of the objective (torch's default ``max_eval``). Where the kind's objective evaluates
-      a subset of its GPs (:meth:`flockgp.gp.model.GPModel.takes_index`: the exact GP and
-      SGPR), an evaluation computes the GPs still searching alone.
+      where the kernel matrices are not positive definite in floating point. The GPs run
+      asynchronously: each evaluation computes every GP still running at its own next point.
+      Positive hyperparameters (softplus-constrained raw values: lengthscales, outputscales,
+      the noise) move in log coordinates, as scikit-learn's do. The line search is for the
+      weak Wolfe conditions (``LBFGS_WOLFE``; at most ``LBFGS_LINE_SEARCH_EVALS``
+      evaluations), doubling the step and then interpolating a cubic in the bracket; it
+      rejects any trial step whose objective or gradient is not finite; its first trial step
+      is the quasi-Newton step 1, at the first iteration (no curvature yet)
+      ``lr * min(1, 1 / |g|_1)``, as torch's. A GP stops at ``LBFGS_TOLERANCE_GRAD``,
+      ``LBFGS_TOLERANCE_CHANGE`` or ``LBFGS_TOLERANCE_RELATIVE`` (scipy's test), or when its
+      line search finds no decrease; ``iters`` bounds its iterations and 1.25 ``iters`` its
+      evaluations of the objective (torch's default ``max_eval``). Where the kind's objective
+      evaluates a subset of its GPs (:meth:`flockgp.gp.model.GPModel.takes_index`: the exact
+      GP and SGPR), an evaluation computes the GPs still running alone.
 
     Both optimize objectives that stay defined: the exact GP's Cholesky adds an escalating
     jitter where it fails (:func:`exact_mll`), the sparse kinds' that of gpytorch. A trial
@@ -95,6 +100,38 @@ class FitOptions:
         )
 
 
+def positive_flags(modules: Iterable[torch.nn.Module], params: list[Tensor]) -> list[bool]:
+    """Which of ``params`` are the raw values r of positive quantities, softplus(r) above a
+    lower bound (gpytorch's ``Positive`` and ``GreaterThan`` constraints, enforced, with
+    their default softplus transform): those L-BFGS moves in log coordinates
+    (:func:`flockgp.gp.lbfgs.batched_lbfgs`).
+
+    Args:
+        modules: the modules that own the parameters (gpytorch modules, with constraints).
+        params: the parameters.
+
+    Returns:
+        One flag per parameter.
+    """
+    softplus = set()
+    for module in modules:
+        for _, param, constraint in module.named_parameters_and_constraints():
+            if (
+                isinstance(constraint, gpytorch.constraints.GreaterThan)
+                and constraint.enforced
+                and _is_softplus(constraint._transform)
+            ):
+                softplus.add(id(param))
+    return [id(p) in softplus for p in params]
+
+
+def _is_softplus(transform) -> bool:
+    """softplus(r) = log(1 + e^r), as a function or as gpytorch's ``torch.nn.Softplus()``."""
+    if transform is torch.nn.functional.softplus:
+        return True
+    return isinstance(transform, torch.nn.Softplus) and transform.beta == 1
+
+
 def minimize(
     params: Iterable[torch.nn.Parameter],
     loss: Callable[[], Tensor],
@@ -102,6 +139,7 @@ def minimize(
     iters: int,
     batch_shape: tuple[int, ...] = (),
     subsets: bool = False,
+    positive: Sequence[bool] | None = None,
 ) -> float:
     """Minimize ``loss()`` over ``params`` for ``iters`` iterations.
 
@@ -117,6 +155,9 @@ def minimize(
         batch_shape: the problems' batch shape (the GPs' (n, B, d)); () for one problem.
         subsets: ``loss(index)`` evaluates the problems ``index`` alone (L-BFGS evaluates
             those still searching, :func:`flockgp.gp.lbfgs.batched_lbfgs`).
+        positive: per parameter, whether L-BFGS moves it in log coordinates (the raw value
+            of a softplus-constrained positive quantity, :func:`positive_flags`); Adam moves
+            the raw values.
 
     Returns:
         The wall time [s].
@@ -135,7 +176,7 @@ def minimize(
         for _ in range(iters):
             opt.step(closure)
     else:
-        batched_lbfgs(params, loss, tuple(batch_shape), options.lr, iters, subsets)
+        batched_lbfgs(params, loss, tuple(batch_shape), options.lr, iters, subsets, positive)
     return time.perf_counter() - start
 
 

@@ -5,7 +5,7 @@ curvature pairs, line search and stopping test, so that no GP's steps depend on 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import torch
 from linear_operator.utils.errors import NanError, NotPSDError
@@ -20,10 +20,13 @@ LBFGS_HISTORY = 10
 LBFGS_LINE_SEARCH_EVALS = 20
 #: L-BFGS: the weak Wolfe conditions' sufficient decrease and curvature constants
 LBFGS_WOLFE = (1e-4, 0.9)
-#: L-BFGS: a GP stops when its largest gradient entry, or the change of its objective or its
+#: L-BFGS: a GP stops when its largest gradient entry, or the largest change of its
 #: parameters in one iteration, falls below these (torch's ``tolerance_grad`` and
 #: ``tolerance_change``)
 LBFGS_TOLERANCE_GRAD, LBFGS_TOLERANCE_CHANGE = 1e-7, 1e-9
+#: L-BFGS: ... or when its objective changes by less than this relative to max(|f|, 1) in one
+#: iteration: scipy's L-BFGS-B test, at its default factr = 1e7 (times the float64 epsilon)
+LBFGS_TOLERANCE_RELATIVE = 1e7 * 2.220446049250313e-16
 
 
 @torch.no_grad()
@@ -34,19 +37,30 @@ def batched_lbfgs(
     lr: float,
     iters: int,
     subsets: bool = False,
+    positive: Sequence[bool] | None = None,
 ) -> None:
     """L-BFGS for each of the G = prod(batch_shape) independent problems of ``loss()`` at once.
 
     Nocedal and Wright, Algorithm 7.4, with a weak Wolfe line search: every state (the
-    parameters flattened to (G, k), the curvature pairs, the step, the stopping test, the
-    count of evaluations) is per problem, so a problem's iterates do not depend on the others
-    (:class:`flockgp.gp.fit.FitOptions`). At most ``iters`` iterations and 1.25 ``iters``
-    evaluations per problem (torch's default ``max_eval``). The parameters are left at the
-    last accepted iterate.
+    parameters flattened to (G, k), the curvature pairs, the step, the bracket of the line
+    search, the stopping test, the count of evaluations) is per problem, so a problem's
+    iterates do not depend on the others (:class:`flockgp.gp.fit.FitOptions`). The problems
+    run asynchronously: each evaluation (a round) computes every running problem at its own
+    next point, whether that is a trial step of its line search or the first of its next
+    iteration, so that the rounds are as many as the evaluations of the problem that takes
+    the most, not the sum over iterations of the longest line search. At most ``iters``
+    iterations and 1.25 ``iters`` evaluations per problem (torch's default ``max_eval``).
+    The parameters are left at the last accepted iterate.
 
-    The problems converge after different numbers of iterations, and their line searches
-    take different numbers of trial steps, so that most evaluations are of a few problems:
-    with ``subsets``, an evaluation computes the problems still searching alone.
+    The line search's first trial is the quasi-Newton step 1 (with no curvature pairs
+    ``lr * min(1, 1 / |g|_1)``, as torch's); it doubles the step while the sufficient
+    decrease holds and the slope is still too steep, and once a trial has failed to
+    decrease, tries the minimizer of the cubic through the bracket's ends (Nocedal and
+    Wright, eq. 3.59), safeguarded (:func:`_next_step`).
+
+    The problems converge after different numbers of iterations, so that the later rounds
+    are of a few problems: with ``subsets``, an evaluation computes the problems still
+    running alone.
 
     Args:
         params: the parameters, each of shape (*batch_shape, ...).
@@ -59,9 +73,15 @@ def batched_lbfgs(
             ``lr * min(1, 1 / |g|_1)``.
         iters: the most iterations.
         subsets: ``loss`` evaluates subsets of the problems.
+        positive: per parameter, whether it is the raw value r of a positive quantity
+            softplus(r) (gpytorch's constraints: above a lower bound), moved in the log
+            coordinate u = log softplus(r), as scikit-learn moves its log-hyperparameters. A
+            lengthscale that runs to 1e8 (a GP whose targets are noise) is then 18 units
+            away, not 1e8; None: none is.
 
     Raises:
-        ValueError: a parameter without the batch shape leading.
+        ValueError: a parameter without the batch shape leading, or ``positive`` not one
+            flag per parameter.
         torch.linalg.LinAlgError: an objective that is not finite at the start (an error
             the objective raises there propagates).
     """
@@ -69,6 +89,9 @@ def batched_lbfgs(
     for p in params:
         if tuple(p.shape[:nb]) != batch_shape:
             raise ValueError(f"parameter of shape {tuple(p.shape)} lacks the batch {batch_shape}")
+    positive = [False] * len(params) if positive is None else list(positive)
+    if len(positive) != len(params):
+        raise ValueError(f"{len(positive)} positive flags for {len(params)} parameters")
     g_count = math.prod(batch_shape)
     sizes = [math.prod(p.shape[nb:]) for p in params]
     c1, c2 = LBFGS_WOLFE
@@ -76,8 +99,20 @@ def batched_lbfgs(
     def flat(tensors) -> Tensor:
         return torch.cat([t.reshape(g_count, -1) for t in tensors], 1)
 
+    # the columns of x in log coordinates: raw r = softplus^-1(e^u) = v + log(1 - e^-v),
+    # v = e^u, and dr/du = v / (1 - e^-v) (-> 1 as v -> 0, v as v -> inf)
+    logs = torch.tensor(positive, dtype=torch.bool).repeat_interleave(torch.tensor(sizes))
+    logs = logs.to(params[0].device) if params else logs
+    any_log = bool(logs.any())
+
+    def raw(x: Tensor) -> Tensor:
+        if not any_log:
+            return x
+        v = x.exp()
+        return torch.where(logs, v + torch.log(-torch.expm1(-v)), x)
+
     def assign(x: Tensor) -> None:
-        for p, part in zip(params, x.split(sizes, 1), strict=True):
+        for p, part in zip(params, raw(x).split(sizes, 1), strict=True):
             p.copy_(part.reshape(p.shape))
 
     def evaluate(x: Tensor, which: Tensor | None = None, strict: bool = False):
@@ -98,6 +133,9 @@ def batched_lbfgs(
             return x.new_full((g_count,), math.inf), torch.zeros_like(x)
         pairs = zip(params, grads, strict=True)
         g = flat([torch.zeros_like(p) if d is None else d for p, d in pairs])
+        if any_log:
+            v = x.exp()
+            g = torch.where(logs, g * (v / -torch.expm1(-v)), g)
         if index is None:
             f = value.detach().reshape(g_count).clone()
         else:
@@ -106,85 +144,124 @@ def batched_lbfgs(
         return f.masked_fill_(bad, math.inf), g.masked_fill_(bad.unsqueeze(1), 0.0)
 
     x = flat([p.detach() for p in params]).clone()
+    if any_log:  # u = log softplus(r), = r where softplus(r) = e^r in floating point
+        x = torch.where(logs, torch.where(x < -30.0, x, torch.nn.functional.softplus(x).log()), x)
     f, g = evaluate(x, strict=True)
     if not bool(torch.isfinite(f).all()):
         assign(x)
         raise torch.linalg.LinAlgError("the objective is not finite at the starting point")
+    rows = torch.arange(g_count, device=x.device)
     active = g.abs().amax(1) > LBFGS_TOLERANCE_GRAD
     evals = torch.ones_like(f, dtype=torch.long)  # per problem, as torch's max_eval
     max_evals = max(2, (5 * iters) // 4)
-    hist_s = x.new_zeros(LBFGS_HISTORY, *x.shape)
+    steps = torch.zeros_like(evals)  # accepted iterations per problem
+    hist_s = x.new_zeros(LBFGS_HISTORY, *x.shape)  # a ring of curvature pairs per problem
     hist_y = torch.zeros_like(hist_s)
-    rho = x.new_zeros(LBFGS_HISTORY, g_count)  # 0: no pair (never pushed, skipped or reset)
+    rho = x.new_zeros(LBFGS_HISTORY, g_count)
+    pushed = torch.zeros_like(evals)  # pairs stored (the ring's next slot: pushed % H)
     gamma = x.new_ones(g_count)
-    pushed = 0
-    for _ in range(iters):
-        if not bool(active.any()):
-            break
-        # the two-loop recursion, newest pair first; rho = 0 leaves a slot without effect
-        order = [(pushed - 1 - i) % LBFGS_HISTORY for i in range(min(pushed, LBFGS_HISTORY))]
-        q, alphas = -g, []
-        for j in order:
-            a = rho[j] * (hist_s[j] * q).sum(1)
-            q = q - a.unsqueeze(1) * hist_y[j]
-            alphas.append(a)
+
+    def direction(which: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Every problem's L-BFGS direction at (x, g) (the two-loop recursion over its own
+        pairs, newest first), its slope g^T d and first trial step; -g (and the scaled
+        gradient step) where it has no pairs or the direction is no descent, the pairs of
+        those of ``which`` (G,) then dropped."""
+        count = pushed.clamp(max=LBFGS_HISTORY)
+        q, pairs = -g, []
+        for i in range(int(count.max())):
+            slot = (pushed - 1 - i) % LBFGS_HISTORY
+            r_i = torch.where(i < count, rho[slot, rows], 0.0)
+            s_i, y_i = hist_s[slot, rows], hist_y[slot, rows]
+            a = r_i * (s_i * q).sum(1)
+            q = q - a.unsqueeze(1) * y_i
+            pairs.append((a, r_i, s_i, y_i))
         r = gamma.unsqueeze(1) * q
-        for j, a in zip(reversed(order), reversed(alphas), strict=True):
-            b = rho[j] * (hist_y[j] * r).sum(1)
-            r = r + (a - b).unsqueeze(1) * hist_s[j]
+        for a, r_i, s_i, y_i in reversed(pairs):
+            b = r_i * (y_i * r).sum(1)
+            r = r + (a - b).unsqueeze(1) * s_i
         slope = (g * r).sum(1)
-        fresh = ~(rho != 0).any(0) | ~(slope < 0) | ~torch.isfinite(slope)
-        rho.masked_fill_(fresh.unsqueeze(0), 0.0)  # no curvature, or not a descent: restart
+        fresh = (count == 0) | ~(slope < 0) | ~torch.isfinite(slope)
+        pushed.masked_fill_(fresh & which, 0)
         d = torch.where(fresh.unsqueeze(1), -g, r)
         slope = torch.where(fresh, -(g * g).sum(1), slope)
         t = torch.where(fresh, lr * (1.0 / g.abs().sum(1)).clamp(max=1.0), torch.ones_like(f))
+        return d, slope, t
 
-        # bisection search for the weak Wolfe conditions, every problem its own step
-        searching, stuck = active.clone(), torch.zeros_like(active)
-        lo, hi = torch.zeros_like(t), torch.full_like(t, math.inf)
-        f_new, g_new, step = f.clone(), g.clone(), torch.zeros_like(t)
-        f_lo, g_lo = f.clone(), g.clone()
-        for _ in range(LBFGS_LINE_SEARCH_EVALS):
-            ft, gt = evaluate(x + torch.where(searching, t, step).unsqueeze(1) * d, searching)
-            evals += searching
-            decrease = ft <= f + c1 * t * slope  # False where not finite
-            curvature = (gt * d).sum(1) >= c2 * slope
-            done = searching & decrease & curvature
-            f_new, step = torch.where(done, ft, f_new), torch.where(done, t, step)
-            g_new = torch.where(done.unsqueeze(1), gt, g_new)
-            searching &= ~done
-            longer = searching & decrease
-            lo = torch.where(longer, t, lo)
-            f_lo, g_lo = torch.where(longer, ft, f_lo), torch.where(longer.unsqueeze(1), gt, g_lo)
-            hi = torch.where(searching & ~decrease, t, hi)
-            t = torch.where(torch.isinf(hi), 2.0 * t, 0.5 * (lo + hi))
-            spent = searching & (evals >= max_evals)
-            stuck |= spent
-            searching &= ~spent
-            if not bool(searching.any()):
-                break
-        # out of evaluations: the longest step with sufficient decrease (none: stay, stop)
-        stuck |= searching
-        f_new, step = torch.where(stuck, f_lo, f_new), torch.where(stuck, lo, step)
-        g_new = torch.where(stuck.unsqueeze(1), g_lo, g_new)
-        moved = active & (step > 0)
-
-        s = step.unsqueeze(1) * d
-        y = g_new - g
-        sy = (s * y).sum(1)
-        ok = moved & (sy > 1e-10)
-        slot = pushed % LBFGS_HISTORY
-        hist_s[slot], hist_y[slot] = s, y
-        rho[slot] = torch.where(ok, 1.0 / torch.where(ok, sy, 1.0), 0.0)
-        gamma = torch.where(ok, sy / torch.where(ok, (y * y).sum(1), 1.0), gamma)
-        pushed += 1
-        converged = (
-            (g_new.abs().amax(1) <= LBFGS_TOLERANCE_GRAD)
-            | (s.abs().amax(1) <= LBFGS_TOLERANCE_CHANGE)
-            | ((f_new - f).abs() < LBFGS_TOLERANCE_CHANGE)
-        )
-        x = torch.where(moved.unsqueeze(1), x + s, x)
-        f = torch.where(moved, f_new, f)
-        g = torch.where(moved.unsqueeze(1), g_new, g)
-        active &= moved & ~converged & (evals < max_evals)
+    d, slope, t = direction(active)
+    # each problem's line search: the bracket [lo, hi] of trial steps, with the objective and
+    # the slope along d at both ends (lo: sufficient decrease but too steep; hi: no decrease)
+    lo, f_lo, d_lo, g_lo = torch.zeros_like(t), f.clone(), slope.clone(), g.clone()
+    hi, f_hi, d_hi = torch.full_like(t, math.inf), torch.full_like(t, math.inf), torch.zeros_like(t)
+    tries = torch.zeros_like(evals)  # trial steps of the current line search
+    while bool(active.any()):
+        # one round: every problem still running evaluates its own next trial step
+        ft, gt = evaluate(torch.where(active.unsqueeze(1), x + t.unsqueeze(1) * d, x), active)
+        evals += active
+        tries += active
+        dt = (gt * d).sum(1)
+        decrease = ft <= f + c1 * t * slope  # False where not finite
+        accept = active & decrease & (dt >= c2 * slope)
+        longer = active & decrease & ~accept
+        shorter = active & ~decrease
+        lo, f_lo, d_lo = (torch.where(longer, a, b) for a, b in ((t, lo), (ft, f_lo), (dt, d_lo)))
+        g_lo = torch.where(longer.unsqueeze(1), gt, g_lo)
+        hi, f_hi, d_hi = (torch.where(shorter, a, b) for a, b in ((t, hi), (ft, f_hi), (dt, d_hi)))
+        # out of evaluations: the longest step with sufficient decrease (none: stop there)
+        spent = active & ~accept & ((tries >= LBFGS_LINE_SEARCH_EVALS) | (evals >= max_evals))
+        fallback = spent & (lo > 0)
+        active &= ~(spent & ~fallback)
+        moved = accept | fallback
+        if bool(moved.any()):
+            step = torch.where(accept, t, lo)
+            f_new = torch.where(accept, ft, f_lo)
+            g_new = torch.where(accept.unsqueeze(1), gt, g_lo)
+            s = step.unsqueeze(1) * d
+            y = g_new - g
+            sy = (s * y).sum(1)
+            ok = moved & (sy > 1e-10)
+            slot = pushed % LBFGS_HISTORY
+            hist_s[slot, rows] = torch.where(ok.unsqueeze(1), s, hist_s[slot, rows])
+            hist_y[slot, rows] = torch.where(ok.unsqueeze(1), y, hist_y[slot, rows])
+            rho[slot, rows] = torch.where(ok, 1.0 / torch.where(ok, sy, 1.0), rho[slot, rows])
+            gamma = torch.where(ok, sy / torch.where(ok, (y * y).sum(1), 1.0), gamma)
+            pushed += ok
+            scale = torch.maximum(f.abs(), f_new.abs()).clamp(min=1.0)
+            converged = (
+                (g_new.abs().amax(1) <= LBFGS_TOLERANCE_GRAD)
+                | (s.abs().amax(1) <= LBFGS_TOLERANCE_CHANGE)
+                | ((f_new - f).abs() <= LBFGS_TOLERANCE_RELATIVE * scale)
+            )
+            x = torch.where(moved.unsqueeze(1), x + s, x)
+            f = torch.where(moved, f_new, f)
+            g = torch.where(moved.unsqueeze(1), g_new, g)
+            steps += moved
+            active &= ~(moved & (converged | (steps >= iters) | (evals >= max_evals)))
+            # the problems that moved start their next line search from the new iterate
+            d_new, slope_new, t_new = direction(moved)
+            fresh = moved.unsqueeze(1)
+            d = torch.where(fresh, d_new, d)
+            slope, t = torch.where(moved, slope_new, slope), torch.where(moved, t_new, t)
+            lo, hi = torch.where(moved, 0.0, lo), torch.where(moved, math.inf, hi)
+            f_lo, d_lo = torch.where(moved, f, f_lo), torch.where(moved, slope, d_lo)
+            g_lo = torch.where(fresh, g, g_lo)
+            tries.masked_fill_(moved, 0)
+        # the others' next trial: twice as long until bracketed, then the bracket's cubic
+        searching = active & ~moved
+        t = torch.where(searching, _next_step(t, lo, f_lo, d_lo, hi, f_hi, d_hi), t)
     assign(x)
+
+
+def _next_step(t, lo, f_lo, d_lo, hi, f_hi, d_hi) -> Tensor:
+    """The next trial step of each line search: 2 t while no trial failed to decrease (hi
+    infinite), else the minimizer of the cubic through the bracket's ends (values and slopes,
+    Nocedal and Wright, eq. 3.59), kept a tenth of the bracket from either end; the bracket's
+    midpoint where the cubic has no minimizer or the end hi is not finite."""
+    width = hi - lo
+    d1 = d_lo + d_hi - 3.0 * (f_lo - f_hi) / (lo - hi)
+    d2sq = d1 * d1 - d_lo * d_hi
+    d2 = d2sq.clamp(min=0.0).sqrt()
+    cubic = hi - width * (d_hi + d2 - d1) / (d_hi - d_lo + 2.0 * d2)
+    usable = torch.isfinite(cubic) & (d2sq >= 0) & torch.isfinite(f_hi)
+    inside = torch.where(usable, cubic, lo + 0.5 * width)
+    inside = torch.minimum(torch.maximum(inside, lo + 0.1 * width), hi - 0.1 * width)
+    return torch.where(torch.isinf(hi), 2.0 * t, inside)

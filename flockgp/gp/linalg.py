@@ -70,6 +70,13 @@ class GPCholeskyError(NumericalError):
         )
 
 
+def _finite_diagonal(factor: Tensor) -> Tensor:
+    """Whether each Cholesky factor (*, m, m) is finite, from its diagonal alone: a NaN or an
+    infinity anywhere in row i of the factor (or in its input's lower triangle) reaches
+    L_ii = sqrt(a_ii - sum_k L_ik^2), so that m checks stand for m^2."""
+    return torch.isfinite(factor.diagonal(dim1=-2, dim2=-1)).all(-1)
+
+
 def jittered_cholesky(
     a: Tensor, *, jitter: float = 1e-8, max_jitter: float = 1e-2
 ) -> tuple[Tensor, Tensor, float]:
@@ -92,7 +99,7 @@ def jittered_cholesky(
         reports.
     """
     factor, info = torch.linalg.cholesky_ex(a)
-    bad = (info > 0) | ~torch.isfinite(factor).all(-1).all(-1)
+    bad = (info > 0) | ~_finite_diagonal(factor)
     if not bool(bad.any()):
         return factor, bad, 0.0
     scale = a.diagonal(dim1=-2, dim2=-1).mean(-1).abs().clamp_min(torch.finfo(a.dtype).tiny)
@@ -103,7 +110,7 @@ def jittered_cholesky(
         add = torch.where(bad, j * scale, torch.zeros_like(scale))
         f2, info = torch.linalg.cholesky_ex(a + add[..., None, None] * eye)
         factor = torch.where(bad[..., None, None], f2, factor)
-        bad = (info > 0) | ~torch.isfinite(factor).all(-1).all(-1)
+        bad = (info > 0) | ~_finite_diagonal(factor)
         if not bool(bad.any()) or j >= max_jitter * (1 - 1e-9):
             return factor, bad, j
         j = min(j * 10.0, max_jitter)

@@ -46,7 +46,7 @@ from torch import Tensor
 
 from flockgp.errors import NumericalError, ParameterError, check_choice, check_positive
 from flockgp.gp.features import Inputs, gp_inputs, input_dim
-from flockgp.gp.fit import FitOptions, minimize
+from flockgp.gp.fit import FitOptions, minimize, positive_flags
 from flockgp.gp.kernel_eval import freeze
 from flockgp.gp.kernels import make_kernel, rbf
 from flockgp.gp.linalg import latent_variance, masked_gram, robust_cholesky
@@ -717,7 +717,8 @@ class GPModel(gpytorch.models.GP):
 
                 else:  # pragma: no cover - a kernel with parameters shared over the batch
                     objective, shape = (lambda: self.objective(tx, ty).sum()), ()
-                minimize(params, objective, self.fit_options, iters, shape, subsets)
+                positive = positive_flags((self.likelihood, self.covar_module), params)
+                minimize(params, objective, self.fit_options, iters, shape, subsets, positive)
         finally:
             self.eval()
 

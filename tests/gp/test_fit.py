@@ -1,6 +1,6 @@
-"""Marginal-likelihood fits (flockgp/gp/fit.py, flockgp/gp/lbfgs.py): the direct exact objective
-against gpytorch's, its analytic gradient, fits that recover known hyperparameters, and the
-per-GP L-BFGS against Adam and scikit-learn."""
+"""Marginal-likelihood fits (flockgp/gp/fit.py): the direct exact objective against gpytorch's,
+its analytic gradient, fits that recover known hyperparameters, and the per-GP L-BFGS against
+Adam and scikit-learn (the optimizer itself: test_lbfgs.py)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from _tiers import quick_sample
 from flockgp.artifacts import gp_report
 from flockgp.gp import Exact, FitOptions, GPLearner, exact_mll, make_kernel
 from flockgp.gp import kernels as K
-from flockgp.gp.fit import _GaussianLogLik, batched_lbfgs
+from flockgp.gp.fit import _GaussianLogLik
 from flockgp.gp.linalg import jittered_cholesky
 from flockgp.layout import agent_major
 
@@ -255,46 +255,3 @@ def test_the_objective_of_a_subset_is_those_gps_of_the_whole(kind, kernel, case,
         others = torch.ones(shape, dtype=torch.bool)
         others[where] = False
         assert bool((a[others] == 0).all()), p.shape
-
-
-def _problems(x):
-    """Three independent 2D problems (rows of x (3, 2)): a scaled Rosenbrock, an ill-conditioned
-    quadratic with minimum (2, -1), and the quadratic (x - 2)^2 + y^2 that is undefined (NaN)
-    for x > 1."""
-    a, b = x[..., 0], x[..., 1]
-    rosen = (1.0 - a[0]) ** 2 + 100.0 * (b[0] - a[0] ** 2) ** 2
-    quad = 50.0 * (a[1] - 2.0) ** 2 + 0.5 * (b[1] + 1.0) ** 2
-    fence = (a[2] - 2.0) ** 2 + b[2] ** 2 + torch.log(1.0 - a[2]) * 0.0
-    return torch.stack((rosen, quad, fence))
-
-
-@pytest.mark.parametrize("subsets", [False, True], ids=["all", "searching"])
-def test_batched_lbfgs_is_per_problem_and_rejects_undefined_steps(subsets):
-    """Each problem of the batch moves as if minimized alone (the others do not enter its
-    steps), reaches its own minimum (Rosenbrock: (1, 1); quadratic: (2, -1)), and a problem
-    whose objective is NaN past a boundary stays where it is defined, and stops near the
-    boundary (the line search rejects every step past it). With ``subsets``, the evaluations
-    after the first that some problem's search ends are of the problems still searching."""
-    start = torch.tensor([[-1.2, 1.0], [0.0, 0.0], [0.0, 0.5]], dtype=DT)
-    joint = torch.nn.Parameter(start.clone())
-    sizes = []
-
-    def loss(index=None):
-        sizes.append(3 if index is None else len(index))
-        return _problems(joint) if index is None else _problems(joint)[index]
-
-    batched_lbfgs([joint], loss, (3,), 1.0, 200, subsets=subsets)
-    assert (min(sizes) < 3) is subsets and min(sizes) >= 1
-    np.testing.assert_allclose(joint[0].detach().numpy(), [1.0, 1.0], atol=1e-6)
-    np.testing.assert_allclose(joint[1].detach().numpy(), [2.0, -1.0], atol=1e-6)
-    fence = joint[2].detach()  # from f = 4.25 to about 1 + y^2 at the boundary x = 1
-    assert 0.99 < float(fence[0]) < 1.0 and float(_problems(joint.detach())[2]) < 1.25
-    for k in range(3):  # alone: the others' rows held at their starts
-        alone = torch.nn.Parameter(start[k : k + 1].clone())
-
-        def one(alone=alone, k=k):
-            rows = torch.cat((start[:k], alone, start[k + 1 :]))
-            return _problems(rows)[k : k + 1]
-
-        batched_lbfgs([alone], one, (1,), 1.0, 200)
-        torch.testing.assert_close(alone[0].detach(), joint[k].detach(), rtol=0, atol=0)

@@ -464,7 +464,9 @@ def test_chunked_fits_equal_the_joint_fit(kind, optimizer, masked, gen, monkeypa
     Masked: every data set has more valid points than inducing points. With fewer, the valid
     inducing points sit on the data, a stationary point of the bound, where Adam's normalized
     step turns the last-bit differences of the batched kernels between batch layouts into
-    1e-7 (the next test checks that case without a fit)."""
+    1e-7 (the next test checks that case without a fit). L-BFGS's line search interpolates a
+    cubic through the objective at two trial steps, whose difference turns those last-bit
+    differences into up to 1e-9 in the sparse kinds' inducing points: 1e-8 there."""
     first, more = _chunk_data(gen, 9, masked), _chunk_data(gen, 14, masked)
     xt = 3.0 * torch.rand(CN, CB, CP, generator=gen, dtype=DT) - 1.0
     runs = {}
@@ -477,12 +479,13 @@ def test_chunked_fits_equal_the_joint_fit(kind, optimizer, masked, gen, monkeypa
             states.append((_state(gpm), *gpm.frozen.mean_std(xt)))
         runs[chunked] = states
     assert len(runs[True]) == 2
+    tol = 1e-8 if optimizer == "lbfgs" and kind != "exact" else 1e-10
     for (joint, m_j, s_j), (chunks, m_c, s_c) in zip(runs[False], runs[True], strict=True):
         assert joint.keys() == chunks.keys()
         for key, value in joint.items():
-            torch.testing.assert_close(chunks[key], value, rtol=1e-10, atol=1e-10, msg=key)
-        torch.testing.assert_close(m_c, m_j, rtol=1e-10, atol=1e-10)
-        torch.testing.assert_close(s_c, s_j, rtol=1e-10, atol=1e-10)
+            torch.testing.assert_close(chunks[key], value, rtol=tol, atol=tol, msg=key)
+        torch.testing.assert_close(m_c, m_j, rtol=tol, atol=tol)
+        torch.testing.assert_close(s_c, s_j, rtol=tol, atol=tol)
     key = "likelihood.noise_covar.raw_noise"
     moved = runs[True][1][0][key] != runs[True][0][0][key]
     assert bool(moved.all())  # the refit moved every GP (from its warm start)

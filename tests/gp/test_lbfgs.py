@@ -1,0 +1,175 @@
+"""The batched per-problem L-BFGS (flockgp/gp/lbfgs.py) on problems with known minima: each
+problem moves as if alone, the rounds are as many as one problem's evaluations, positive
+parameters move in log coordinates, and the line search's cubic step; and which of a GP's
+parameters are positive (flockgp/gp/fit.py's positive_flags)."""
+
+from __future__ import annotations
+
+import math
+
+import gpytorch
+import numpy as np
+import pytest
+import torch
+
+from flockgp.gp import make_model
+from flockgp.gp.fit import positive_flags
+from flockgp.gp.lbfgs import _next_step, batched_lbfgs
+
+DT = torch.float64
+
+
+def _problems(x):
+    """Three independent 2D problems (rows of x (3, 2)): a scaled Rosenbrock, an ill-conditioned
+    quadratic with minimum (2, -1), and the quadratic (x - 2)^2 + y^2 that is undefined (NaN)
+    for x > 1."""
+    a, b = x[..., 0], x[..., 1]
+    rosen = (1.0 - a[0]) ** 2 + 100.0 * (b[0] - a[0] ** 2) ** 2
+    quad = 50.0 * (a[1] - 2.0) ** 2 + 0.5 * (b[1] + 1.0) ** 2
+    fence = (a[2] - 2.0) ** 2 + b[2] ** 2 + torch.log(1.0 - a[2]) * 0.0
+    return torch.stack((rosen, quad, fence))
+
+
+@pytest.mark.parametrize("subsets", [False, True], ids=["all", "searching"])
+def test_batched_lbfgs_is_per_problem_and_rejects_undefined_steps(subsets):
+    """Each problem of the batch moves as if minimized alone (the others do not enter its
+    steps), reaches its own minimum (Rosenbrock: (1, 1); quadratic: (2, -1)), and a problem
+    whose objective is NaN past a boundary stays where it is defined, and stops near the
+    boundary (the line search rejects every step past it). With ``subsets``, the evaluations
+    after the first that some problem's search ends are of the problems still searching."""
+    start = torch.tensor([[-1.2, 1.0], [0.0, 0.0], [0.0, 0.5]], dtype=DT)
+    joint = torch.nn.Parameter(start.clone())
+    sizes = []
+
+    def loss(index=None):
+        sizes.append(3 if index is None else len(index))
+        return _problems(joint) if index is None else _problems(joint)[index]
+
+    batched_lbfgs([joint], loss, (3,), 1.0, 200, subsets=subsets)
+    assert (min(sizes) < 3) is subsets and min(sizes) >= 1
+    np.testing.assert_allclose(joint[0].detach().numpy(), [1.0, 1.0], atol=1e-6)
+    np.testing.assert_allclose(joint[1].detach().numpy(), [2.0, -1.0], atol=1e-6)
+    fence = joint[2].detach()  # from f = 4.25 to about 1 + y^2 at the boundary x = 1
+    assert 0.99 < float(fence[0]) < 1.0 and float(_problems(joint.detach())[2]) < 1.25
+    for k in range(3):  # alone: the others' rows held at their starts
+        alone = torch.nn.Parameter(start[k : k + 1].clone())
+
+        def one(alone=alone, k=k):
+            rows = torch.cat((start[:k], alone, start[k + 1 :]))
+            return _problems(rows)[k : k + 1]
+
+        batched_lbfgs([alone], one, (1,), 1.0, 200)
+        torch.testing.assert_close(alone[0].detach(), joint[k].detach(), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("iters", [12, 200], ids=["capped", "converged"])
+def test_rounds_are_the_evaluations_of_the_longest_problem(iters):
+    """Asynchronous rounds: each evaluation computes every running problem at its own next
+    point, so the number of calls of the objective is the largest number of evaluations any
+    one problem takes (counted from the subsets each call evaluates), not the sum over
+    iterations of the longest line search."""
+    start = torch.tensor([[-1.2, 1.0], [0.0, 0.0], [0.0, 0.5]], dtype=DT)
+    joint = torch.nn.Parameter(start.clone())
+    seen = []
+
+    def loss(index=None):
+        rows = torch.arange(3) if index is None else index
+        seen.append(rows.tolist())
+        return _problems(joint)[rows]
+
+    batched_lbfgs([joint], loss, (3,), 1.0, iters, subsets=True)
+    per_problem = np.bincount([k for rows in seen for k in rows], minlength=3)
+    assert len(seen) == per_problem.max() <= (5 * iters) // 4
+    assert per_problem.min() < per_problem.max()  # the problems took different counts
+
+
+def test_positive_parameters_move_in_log_coordinates():
+    """f(v) = v / c - log v with v = softplus(r) has its minimum at v = c. From v = ln 2, at
+    c = 1e6: in log coordinates (u = log v, f = e^u / c - u, a convex function of u) L-BFGS
+    reaches v = c to 1e-8 within 30 evaluations; in raw coordinates, where the objective is
+    nearly linear in r far from the start, it has not arrived after as many."""
+    c = 1e6
+    results = {}
+    for positive in (True, False):
+        raw = torch.nn.Parameter(torch.zeros(2, 1, dtype=DT))
+        calls = []
+
+        def loss(raw=raw, calls=calls):
+            calls.append(1)
+            v = torch.nn.functional.softplus(raw)[:, 0]
+            return v / c - torch.log(v)
+
+        batched_lbfgs([raw], loss, (2,), 1.0, 24, positive=[positive])
+        results[positive] = (torch.nn.functional.softplus(raw.detach())[:, 0], len(calls))
+    value, calls = results[True]
+    torch.testing.assert_close(value, torch.full((2,), c, dtype=DT), rtol=1e-8, atol=0)
+    assert calls <= 30
+    assert float((results[False][0] - c).abs().min()) > 1e-2 * c
+
+
+def test_log_coordinates_keep_a_gradient_at_tiny_and_huge_values():
+    """The map r = softplus^-1(e^u) and its derivative stay finite from v = 1e-300 to 1e300:
+    a problem started at each converges to its minimum v = 1 (f = v - log v)."""
+    starts = torch.tensor([[-690.0], [-30.0], [0.0], [40.0], [1e3]], dtype=DT)  # raw values
+    raw = torch.nn.Parameter(starts.clone())
+
+    def loss():
+        v = torch.nn.functional.softplus(raw)[:, 0]
+        return v - torch.log(v)
+
+    batched_lbfgs([raw], loss, (5,), 1.0, 100, positive=[True])
+    v = torch.nn.functional.softplus(raw.detach())[:, 0]
+    torch.testing.assert_close(v, torch.ones(5, dtype=DT), rtol=1e-6, atol=0)
+
+
+@pytest.mark.parametrize(
+    ("lo", "hi", "minimum"), [(0.0, 1.0, 0.3), (0.2, 2.0, 0.9), (0.0, 1.0, 0.05)]
+)
+def test_the_line_search_step_is_the_bracket_cubic_minimizer(lo, hi, minimum):
+    """For a quadratic phi(t) = (t - t*)^2 (a cubic with no t^3 term), the cubic through the
+    bracket's values and slopes is phi itself: the step is t*, kept a tenth of the bracket
+    from either end (the last case: t* = 0.05 is pulled to 0.1). While no trial has failed
+    (hi infinite) the step doubles; a non-finite value at hi gives the bracket's midpoint."""
+
+    def phi(t):
+        return (t - minimum) ** 2, 2.0 * (t - minimum)
+
+    (f_lo, d_lo), (f_hi, d_hi) = phi(lo), phi(hi)
+    args = [torch.tensor([v], dtype=DT) for v in (hi, lo, f_lo, d_lo, hi, f_hi, d_hi)]
+    width = hi - lo
+    want = min(max(minimum, lo + 0.1 * width), hi - 0.1 * width)
+    assert float(_next_step(*args)) == pytest.approx(want, rel=1e-12)
+    args[4], args[5] = torch.tensor([math.inf], dtype=DT), torch.tensor([math.inf], dtype=DT)
+    assert float(_next_step(*args)) == 2.0 * hi
+    args[4] = torch.tensor([hi], dtype=DT)  # a trial that failed with a non-finite value
+    assert float(_next_step(*args)) == pytest.approx(lo + 0.5 * width, rel=1e-12)
+
+
+def test_positive_flags_are_the_softplus_constrained_parameters():
+    """The exact GP's lengthscales, outputscale and noise are positive (softplus above a lower
+    bound); SGPR's inducing points are not; a parameter under an Interval (sigmoid) or an exp
+    transform is not either (log coordinates assume softplus)."""
+    shape = (2, 1, 3)
+    exact = make_model("exact", batch_shape=shape)
+    params = exact.trainable()
+    assert len(params) == 3
+    assert all(positive_flags((exact.likelihood, exact.covar_module), params))
+    sgpr = make_model("sgpr", batch_shape=shape, inducing=4)
+    gen = torch.Generator().manual_seed(0)
+    sgpr.set_train_data(
+        torch.rand(2, 1, 6, 3, generator=gen), torch.rand(2, 1, 6, 3, generator=gen)
+    )
+    params = sgpr.trainable()
+    assert len(params) == 4
+    flags = dict(zip(map(id, params), positive_flags([sgpr], params), strict=True))
+    names = {id(p): n for n, p in sgpr.named_parameters()}
+    for key, flag in flags.items():
+        assert flag is ("inducing" not in names[key]), names[key]
+    other = gpytorch.kernels.RBFKernel(
+        lengthscale_constraint=gpytorch.constraints.Interval(0.1, 10.0)
+    )
+    other.register_parameter("raw_exp", torch.nn.Parameter(torch.zeros(1)))
+    other.register_constraint(
+        "raw_exp", gpytorch.constraints.Positive(transform=torch.exp, inv_transform=torch.log)
+    )
+    assert positive_flags([other], list(other.parameters())) == [False, False]

@@ -19,7 +19,7 @@ from flockgp.artifacts import atomic_write
 from flockgp.study.values import number, short, sort_key
 from flockgp.viz.figures import ACCELERATION, LENGTH, SPEED
 
-__all__ = ["UNITS", "figure_layout", "save_report_figures"]
+__all__ = ["UNITS", "facets", "figure_layout", "save_report_figures"]
 
 MAX_LINES = 8  # more groups of one key than this are drawn as points of one colour
 MARKERS = "os^vDP"  # a second categorical key: one marker each (colour: the first key)
@@ -202,8 +202,51 @@ def _safe(key: str) -> str:
     return "".join(c if c.isalnum() or c in "._-" else "_" for c in key)
 
 
+def facets(rows, layout) -> list[str]:
+    """The keys whose values get panels of their own, where the swept keys besides x make too
+    many lines for one panel (e.g. graph x budget x rule): all of them but the last, which
+    tells the lines apart, at most two (rows and columns of panels; more: none, and the lines
+    collapse into points as in one panel).
+
+    Args:
+        rows: the report's rows.
+        layout: :func:`figure_layout`'s (x key, numeric, other keys).
+
+    Returns:
+        The facet keys, [] where one panel holds the lines.
+    """
+    by = layout[2]
+    if len(by) < 2 or not _groups(rows, by)[1] or len(by) > 3:
+        return []
+    return list(by[:-1])
+
+
+def _panels(rows, layout) -> tuple[int, int, list[tuple[str, list, tuple]]]:
+    """The grid of panels, (rows, columns, [(title suffix, rows, layout)]) row-major: one
+    panel, or one per value of the facet keys (the first down, the second across)."""
+    keys = facets(rows, layout)
+    if not keys:
+        return 1, 1, [("", rows, layout)]
+    rest = (layout[0], layout[1], [k for k in layout[2] if k not in keys])
+    values = [sorted({r.setting[k] for r in rows}, key=sort_key) for k in keys]
+    grid = (
+        [(a,) for a in values[0]]
+        if len(keys) == 1
+        else [(a, b) for a in values[0] for b in values[1]]
+    )
+    out = []
+    for combo in grid:
+        sub = [r for r in rows if all(r.setting[k] == v for k, v in zip(keys, combo, strict=True))]
+        suffix = ", ".join(f"{k}={short(v)}" for k, v in zip(keys, combo, strict=True))
+        out.append((f" ({suffix})", sub, rest))
+    return len(values[0]), (len(values[1]) if len(keys) == 2 else 1), out
+
+
 def save_report_figures(sweep: Path, swept: list[str], rows, keys, labels: dict) -> list[Path]:
     """Write summary_<key>.png for each metric and summary.png with all of them.
+
+    Where the swept keys besides x make too many lines for a panel, each value of one of them
+    gets its own column of panels (:func:`facets`): summary.png then holds a row per metric.
 
     Args:
         sweep: the sweep's directory, where they are written.
@@ -216,23 +259,38 @@ def save_report_figures(sweep: Path, swept: list[str], rows, keys, labels: dict)
         The paths written.
     """
     layout = figure_layout(swept, rows)
-    colors = _colors(max(len(_groups(rows, layout[2])[0]), 10))
+    grid_rows, grid_cols, panels = _panels(rows, layout)
+    lines = max(len(_groups(sub, lay[2])[0]) for _, sub, lay in panels)
+    colors = _colors(max(lines, 10))
     paths = []
     for key in keys:
-        fig = Figure(figsize=(6.4, 4.4), layout="constrained")
-        ax = fig.add_subplot()
-        if len(_draw(ax, key, labels.get(key, key), rows, layout, colors)) > 1:
-            ax.legend(fontsize=8)
+        size = (6.4, 4.4) if len(panels) == 1 else (4.4 * grid_cols, 3.3 * grid_rows + 0.6)
+        fig = Figure(figsize=size, layout="constrained")
+        axes = fig.subplots(grid_rows, grid_cols, squeeze=False).ravel()
+        handles = []
+        for ax, (suffix, sub, lay) in zip(axes, panels, strict=True):
+            drawn = _draw(ax, key, labels.get(key, key) + suffix, sub, lay, colors)
+            handles = handles if len(handles) >= len(drawn) else drawn
+        if len(panels) == 1 and len(handles) > 1:
+            axes[0].legend(fontsize=8)
+        elif len(handles) > 1:
+            fig.legend(handles=handles, loc="outside lower center", ncols=5, fontsize=9)
         paths.append(_save(fig, sweep / f"summary_{_safe(key)}.png"))
-    ncols = min(3, len(keys))
-    nrows = math.ceil(len(keys) / ncols)
-    fig = Figure(figsize=(4.8 * ncols, 3.6 * nrows + 0.8), layout="constrained")
+    if len(panels) == 1:
+        ncols = min(3, len(keys))
+        nrows = math.ceil(len(keys) / ncols)
+        cells = [(key, panels[0]) for key in keys]
+        fig = Figure(figsize=(4.8 * ncols, 3.6 * nrows + 0.8), layout="constrained")
+    else:  # a row of panels per metric
+        ncols, nrows = len(panels), len(keys)
+        cells = [(key, panel) for key in keys for panel in panels]
+        fig = Figure(figsize=(3.4 * ncols, 2.7 * nrows + 0.8), layout="constrained")
     axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
     handles = []
-    for ax, key in zip(axes, keys, strict=False):
-        drawn = _draw(ax, key, labels.get(key, key), rows, layout, colors)
+    for ax, (key, (suffix, sub, lay)) in zip(axes, cells, strict=False):
+        drawn = _draw(ax, key, labels.get(key, key) + suffix, sub, lay, colors)
         handles = handles if len(handles) >= len(drawn) else drawn
-    for ax in axes[len(keys) :]:
+    for ax in axes[len(cells) :]:
         ax.set_visible(False)
     if len(handles) > 1:
         fig.legend(

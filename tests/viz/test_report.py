@@ -29,3 +29,52 @@ def test_figures_use_a_log_axis_beyond_a_decade(tmp_path, budgets, scale):
         x, y = h.get_data()
         np.testing.assert_allclose(x, sorted(budgets))
         np.testing.assert_allclose(y, [1.5 / b for b in sorted(budgets)])
+
+
+@pytest.mark.parametrize(
+    ("graphs", "budgets", "grid"),
+    [(("tetra",), (10, 25), None), (("tetra", "six"), (10,), None),
+     (("tetra", "six"), (10, 25, 50), (2, 3))],
+    ids=["budget-colours", "graph-colours", "graph-by-budget"],
+)  # fmt: skip
+def test_too_many_lines_get_a_panel_per_facet_value(tmp_path, graphs, budgets, grid):
+    """x = the threshold; with three rules and more than one other swept key (graph x budget
+    x rule) the lines would not fit one panel (collapsed into points): each (graph, budget)
+    gets its own panel, rows by graph, columns by budget, a line per rule in each, its means
+    those of its own jobs. With one other key besides the rule (6 lines: a colour per value
+    and a marker per rule), one panel holds them."""
+    rules = ("loo", "oldest", "largest_std")
+    n = 0
+    for g in graphs:
+        for b in budgets:
+            for r, rule in enumerate(rules):
+                for t in (1, 2, 3, 4):
+                    over = [f"graph={g}", f"gp.budget={b}", f"gp.data.threshold={t}",
+                            f"gp.data.replace={rule}"]  # fmt: skip
+                    value = b * (1 + r) * t * (2 if g == "six" else 1)
+                    make_job(tmp_path, str(n), over, run_metrics({"mean_velocity_drift": [value]}))
+                    n += 1
+    swept, rows = report.aggregate(report.jobs(tmp_path), ["mean_velocity_drift"])
+    layout = report_figures.figure_layout(swept, rows)
+    assert layout[0] == "gp.data.threshold"
+    n_rows, n_cols, panels = report_figures._panels(rows, layout)
+    if grid is None:
+        assert report_figures.facets(rows, layout) == [] and len(panels) == 1
+        return
+    assert (n_rows, n_cols) == grid
+    assert report_figures.facets(rows, layout) == ["graph", "gp.budget"]
+    for suffix, sub, lay in panels:
+        assert lay[2] == ["gp.data.replace"]
+        ax = Figure().add_subplot()
+        drawn = report_figures._draw(ax, "mean_velocity_drift", "t", sub, lay, ["C0", "C1", "C2"])
+        assert sorted(h.get_label() for h in drawn) == sorted(f"gp.data.replace={r}" for r in rules)
+        g = next(r.setting["graph"] for r in sub)
+        b = float(next(r.setting["gp.budget"] for r in sub))
+        assert suffix == f" (graph={g}, gp.budget={b:g})"
+        for h in drawn:
+            rule = h.get_label().split("=")[1]
+            x, y = h.get_data()
+            want = [b * (1 + rules.index(rule)) * t * (2 if g == "six" else 1) for t in x]
+            np.testing.assert_allclose(y, want)
+    paths = report_figures.save_report_figures(tmp_path, swept, rows, ["mean_velocity_drift"], {})
+    assert [p.name for p in paths] == ["summary_mean_velocity_drift.png", "summary.png"]

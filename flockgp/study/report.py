@@ -37,6 +37,7 @@ from flockgp.study.values import short, sort_key
 
 __all__ = [
     "DEFAULT_KEYS",
+    "POLICY_KEYS",
     "LABELS",
     "Job",
     "Row",
@@ -68,7 +69,12 @@ LABELS = {
     "force_rmse_disturbed": "force RMSE (disturbed)",
     "gp.fit_time_s": "fit time (s)",
     "lyapunov_normalized_final": "V/V(0) final",
+    "gp.switches": "switches",
+    "gp.last_switch_time": "last switch (s)",
 }
+#: added to the report of a sweep that varies the data policy (``gp/data`` or a
+#: ``gp.data.*`` key): Assumption 2's count of data switches and the time of the last
+POLICY_KEYS = ("gp.switches", "gp.last_switch_time")
 #: override keys that are not part of a setting: the seed pools, the others change no result
 NOT_A_SETTING = ("seed", "resume", "progress", "verbose", "figures", "figure_format")
 NOMINAL = "nominal"
@@ -477,7 +483,8 @@ def write(sweep_dir, keys=DEFAULT_KEYS, figures: bool = True) -> list[Path]:
 
     Args:
         sweep_dir: the sweep's directory.
-        keys: the metrics.json keys of the report.
+        keys: the metrics.json keys of the report; with :data:`POLICY_KEYS` where the sweep
+            varies the data policy.
         figures: also draw the figures (:mod:`flockgp.viz.report`).
 
     Returns:
@@ -485,7 +492,8 @@ def write(sweep_dir, keys=DEFAULT_KEYS, figures: bool = True) -> list[Path]:
     """
     sweep = Path(sweep_dir)
     all_jobs = jobs(sweep)
-    keys = tuple(dict.fromkeys(keys))
+    policy = any(k == "gp/data" or k.startswith("gp.data.") for k in swept_keys(all_jobs))
+    keys = tuple(dict.fromkeys((*keys, *(POLICY_KEYS if policy else ()))))
     swept, rows = aggregate(all_jobs, keys)
     md = markdown(sweep, all_jobs, swept, rows, keys, LABELS, expected_jobs(sweep))
     paths = [_write_text(sweep / "summary.csv", table_csv(swept, rows, keys))]

@@ -101,9 +101,10 @@ def _series(rows, key: str, layout, categories) -> list[tuple]:
     return out
 
 
-def _draw(ax, key: str, label: str, rows, layout, colors) -> list:
+def _draw(ax, key: str, label: str, rows, layout, colors, panel: str = "") -> list:
     """One metric on ``ax``: lines with a ± std band over a numeric x, points with ± std bars
-    over categories (side by side per group); returns the legend handles."""
+    over categories (side by side per group); returns the legend handles. ``panel`` (the
+    facet's values) is added to the title."""
     x_key, numeric, by = layout
     categories = sorted({r.setting[x_key] for r in rows}, key=sort_key) if x_key else [""]
     collapsed = _groups(rows, by)[1]
@@ -123,7 +124,11 @@ def _draw(ax, key: str, label: str, rows, layout, colors) -> list:
                 color, tag = "0.4", "nominal"
             nominal_seen.append((pos, mean))
             marker = "x"
-        lo = np.minimum(std, 0.9 * mean) if logy else std  # a log axis: bars stay above 0
+        # a log axis: bars stay above 0; a linear one: a metric that is never negative (every
+        # mean >= 0: a norm, a time, a count) has its band stop at 0
+        lo = np.minimum(std, 0.9 * mean) if logy else std
+        if not logy and min(ys, default=0.0) >= 0:
+            lo = np.minimum(std, mean)
         if numeric and not collapsed:
             (h,) = ax.plot(
                 pos,
@@ -154,9 +159,9 @@ def _draw(ax, key: str, label: str, rows, layout, colors) -> list:
         ax.text(0.5, 0.5, "no samples", ha="center", va="center", transform=ax.transAxes)
     if numeric and _log([number(c) for c in categories]):
         ax.set_xscale("log")
-        if len(categories) <= 12:  # the swept values themselves, not powers of ten
-            ax.set_xticks([number(c) for c in categories], [short(c) for c in categories])
-            ax.xaxis.set_minor_locator(NullLocator())
+    if numeric and len(categories) <= 12:  # the swept values themselves (not 1.5, 2.5, ...)
+        ax.set_xticks([number(c) for c in categories], [short(c) for c in categories])
+        ax.xaxis.set_minor_locator(NullLocator())
     if not numeric:
         ax.set_xticks(
             range(len(categories)), [short(c) for c in categories], rotation=20 if x_key else 0
@@ -164,7 +169,7 @@ def _draw(ax, key: str, label: str, rows, layout, colors) -> list:
         ax.set_xlim(-0.5, len(categories) - 0.5)
     if logy:
         ax.set_yscale("log")
-    ax.set_title(label, fontsize=10)
+    ax.set_title(label + panel, fontsize=10)
     ax.set_xlabel(x_key or "all jobs")
     unit = UNITS.get(key)
     ax.set_ylabel(f"{label} [{unit}]" if unit else label, fontsize=8)
@@ -204,8 +209,9 @@ def _safe(key: str) -> str:
 
 def facets(rows, layout) -> list[str]:
     """The keys whose values get panels of their own, where the swept keys besides x make too
-    many lines for one panel (e.g. graph x budget x rule): all of them but the last, which
-    tells the lines apart, at most two (rows and columns of panels; more: none, and the lines
+    many lines for one panel (e.g. graph x budget x rule): all but the one that tells the
+    lines apart (the non-numeric key with the most values, the last of a tie), at most two,
+    the one with fewer values first (rows, then columns of panels; more: none, and the lines
     collapse into points as in one panel).
 
     Args:
@@ -218,7 +224,10 @@ def facets(rows, layout) -> list[str]:
     by = layout[2]
     if len(by) < 2 or not _groups(rows, by)[1] or len(by) > 3:
         return []
-    return list(by[:-1])
+    count = {k: len({r.setting[k] for r in rows}) for k in by}
+    text = {k: any(number(r.setting[k]) is None for r in rows) for k in by}
+    lines = max(reversed(by), key=lambda k: (text[k], count[k]))
+    return sorted((k for k in by if k != lines), key=lambda k: count[k])
 
 
 def _panels(rows, layout) -> tuple[int, int, list[tuple[str, list, tuple]]]:
@@ -269,7 +278,7 @@ def save_report_figures(sweep: Path, swept: list[str], rows, keys, labels: dict)
         axes = fig.subplots(grid_rows, grid_cols, squeeze=False).ravel()
         handles = []
         for ax, (suffix, sub, lay) in zip(axes, panels, strict=True):
-            drawn = _draw(ax, key, labels.get(key, key) + suffix, sub, lay, colors)
+            drawn = _draw(ax, key, labels.get(key, key), sub, lay, colors, suffix)
             handles = handles if len(handles) >= len(drawn) else drawn
         if len(panels) == 1 and len(handles) > 1:
             axes[0].legend(fontsize=8)
@@ -288,7 +297,8 @@ def save_report_figures(sweep: Path, swept: list[str], rows, keys, labels: dict)
     axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
     handles = []
     for ax, (key, (suffix, sub, lay)) in zip(axes, cells, strict=False):
-        drawn = _draw(ax, key, labels.get(key, key) + suffix, sub, lay, colors)
+        panel = "\n" + suffix.strip() if suffix else ""  # narrow panels: on a line of its own
+        drawn = _draw(ax, key, labels.get(key, key), sub, lay, colors, panel)
         handles = handles if len(handles) >= len(drawn) else drawn
     for ax in axes[len(cells) :]:
         ax.set_visible(False)

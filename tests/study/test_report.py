@@ -241,3 +241,27 @@ def test_the_report_of_a_finished_sweep_has_its_objective(tmp_path, rng, objecti
 def test_a_sweep_without_records_reports_the_default_keys(sweep):
     root, *_ = sweep
     assert report.objectives(root) == []
+
+
+@pytest.mark.parametrize(
+    ("key", "values", "policy"),
+    [("gp.data.threshold", ("1", "2"), True), ("gp/data", ("first", "variance"), True),
+     ("kernel", ("rbf", "matern"), False)],
+)  # fmt: skip
+def test_a_policy_sweep_reports_the_switches(tmp_path, key, values, policy):
+    """A sweep of the data policy (gp/data or a gp.data.* key) reports Assumption 2's switch
+    count and last switch time beside the default metrics, each setting's own; another
+    sweep does not add them."""
+    for i, v in enumerate(values):
+        m = run_metrics({"mean_velocity_drift": [1.0 + i]}, fit_time=0.5)
+        m["gp"].update(switches=10 * (i + 1), last_switch_time=2.5 * (i + 1))
+        make_job(tmp_path, str(i), [f"{key}={v}"], m)
+    report.write(tmp_path, figures=False)
+    rows = {r[key]: r for r in csv.DictReader((tmp_path / "summary.csv").open())}
+    md = (tmp_path / "summary.md").read_text()
+    assert ("gp.switches_mean" in next(iter(rows.values()))) is policy
+    assert ("| switches |" in md) is policy and ("| last switch (s) |" in md) is policy
+    if policy:
+        for i, v in enumerate(values):
+            assert float(rows[v]["gp.switches_mean"]) == 10 * (i + 1)
+            assert float(rows[v]["gp.last_switch_time_mean"]) == 2.5 * (i + 1)

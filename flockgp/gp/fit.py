@@ -101,10 +101,11 @@ class FitOptions:
 
 
 def positive_flags(modules: Iterable[torch.nn.Module], params: list[Tensor]) -> list[bool]:
-    """Which of ``params`` are the raw values r of positive quantities, softplus(r) above a
-    lower bound (gpytorch's ``Positive`` and ``GreaterThan`` constraints, enforced, with
-    their default softplus transform): those L-BFGS moves in log coordinates
-    (:func:`flockgp.gp.lbfgs.batched_lbfgs`).
+    """Which of ``params`` L-BFGS moves in log coordinates: the raw values of positive ones.
+
+    A raw value r of a positive quantity is one with softplus(r) above a lower bound:
+    gpytorch's ``Positive`` and ``GreaterThan`` constraints, enforced, with their default
+    softplus transform (:func:`flockgp.gp.lbfgs.batched_lbfgs`).
 
     Args:
         modules: the modules that own the parameters (gpytorch modules, with constraints).

@@ -208,11 +208,13 @@ def _safe(key: str) -> str:
 
 
 def facets(rows, layout) -> list[str]:
-    """The keys whose values get panels of their own, where the swept keys besides x make too
-    many lines for one panel (e.g. graph x budget x rule): all but the one that tells the
-    lines apart (the non-numeric key with the most values, the last of a tie), at most two,
-    the one with fewer values first (rows, then columns of panels; more: none, and the lines
-    collapse into points as in one panel).
+    """The keys whose values get panels of their own, where one panel cannot hold the lines.
+
+    That is where the swept keys besides x make too many lines for one panel (e.g. graph x
+    budget x rule): the facets are all of them but the one that tells the lines apart (the
+    non-numeric key with the most values, the last of a tie), at most two, the one with fewer
+    values first (rows, then columns of panels; more: none, and the lines collapse into
+    points as in one panel).
 
     Args:
         rows: the report's rows.

@@ -101,31 +101,58 @@ def _series(rows, key: str, layout, categories) -> list[tuple]:
     return out
 
 
-def _draw(ax, key: str, label: str, rows, layout, colors, panel: str = "") -> list:
+def _merged_nominal(series) -> tuple | None:
+    """The groups' nominal series as one (pos, mean, std), where they agree at every x they
+    share (the same law, whatever the group, some groups missing some x where a job failed);
+    None where they differ."""
+    at: dict = {}
+    for _name, attr, pos, mean, std in series:
+        if attr != "nominal":
+            continue
+        for p, m, sd in zip(pos.tolist(), mean.tolist(), std.tolist(), strict=True):
+            if p in at and not math.isclose(at[p][0], m, rel_tol=1e-9):
+                return None
+            at.setdefault(p, (m, sd))
+    if not at:
+        return None
+    ps = sorted(at)
+    return np.asarray(ps), np.asarray([at[p][0] for p in ps]), np.asarray([at[p][1] for p in ps])
+
+
+def _log_scale(ys) -> bool:
+    """A log y axis: the means positive and spanning more than LOG_SPAN^2 (100x)."""
+    return bool(_log(ys) and max(ys) / min(ys) > LOG_SPAN**2)
+
+
+def _draw(
+    ax, key: str, label: str, rows, layout, colors, panel: str = "", style=None, logy=None
+) -> list:
     """One metric on ``ax``: lines with a ± std band over a numeric x, points with ± std bars
-    over categories (side by side per group); returns the legend handles. ``panel`` (the
-    facet's values) is added to the title."""
+    over categories (side by side per group); returns the legend handles, the nominal law's
+    last. ``panel`` (the facet's values) is added to the title; ``style`` ({group: (colour,
+    marker)}) and ``logy`` are those of every panel of a figure (None: this panel's own)."""
     x_key, numeric, by = layout
     categories = sorted({r.setting[x_key] for r in rows}, key=sort_key) if x_key else [""]
     collapsed = _groups(rows, by)[1]
     series = _series(rows, key, layout, categories)
     ys = [y for *_, mean, _std in series for y in mean]
-    logy = _log(ys) and max(ys) / min(ys) > LOG_SPAN**2
+    logy = _log_scale(ys) if logy is None else logy
     names = list(dict.fromkeys(s[0] for s in series))
-    style = _styles(rows, by, names, colors, collapsed)
-    drawn, nominal_seen = [], []
+    style = _styles(rows, by, names, colors, collapsed) if style is None else style
+    merged = _merged_nominal(series) if len(names) > 1 or len(style) > 1 else None
+    if merged is not None:  # the same nominal law in every group: drawn once, in grey, last
+        series = [s for s in series if s[1] != "nominal"] + [("nominal", "nominal", *merged)]
+    drawn = []
     for name, attr, pos, mean, std in series:
-        color, marker = style[name]
+        color, marker = style[name] if name in style else ("0.4", "o")
         tag = name if attr == "stats" else f"{name} (nominal)"
-        if attr == "nominal":  # the same nominal law in every group: drawn once, in grey
-            if any(np.array_equal(pos, p) and np.allclose(mean, m) for p, m in nominal_seen):
-                continue
-            if len({len(s[2]) for s in series}) == 1 and len(names) > 1:
-                color, tag = "0.4", "nominal"
-            nominal_seen.append((pos, mean))
+        if attr == "nominal":
             marker = "x"
-        # a log axis: bars stay above 0; a linear one: a metric that is never negative (every
-        # mean >= 0: a norm, a time, a count) has its band stop at 0
+            if merged is not None:
+                color, tag = "0.4", "nominal"
+        # a log axis: a band whose lower edge would not be positive is drawn down to a tenth
+        # of the mean; a linear one: a metric that is never negative (every mean >= 0: a
+        # norm, a time, a count) has its band stop at 0
         lo = np.minimum(std, 0.9 * mean) if logy else std
         if not logy and min(ys, default=0.0) >= 0:
             lo = np.minimum(std, mean)
@@ -273,6 +300,7 @@ def save_report_figures(sweep: Path, swept: list[str], rows, keys, labels: dict)
     grid_rows, grid_cols, panels = _panels(rows, layout)
     lines = max(len(_groups(sub, lay[2])[0]) for _, sub, lay in panels)
     colors = _colors(max(lines, 10))
+    shared = _shared(panels, keys, colors) if len(panels) > 1 else None
     paths = []
     for key in keys:
         size = (6.4, 4.4) if len(panels) == 1 else (4.4 * grid_cols, 3.3 * grid_rows + 0.6)
@@ -280,12 +308,13 @@ def save_report_figures(sweep: Path, swept: list[str], rows, keys, labels: dict)
         axes = fig.subplots(grid_rows, grid_cols, squeeze=False).ravel()
         handles = []
         for ax, (suffix, sub, lay) in zip(axes, panels, strict=True):
-            drawn = _draw(ax, key, labels.get(key, key), sub, lay, colors, suffix)
-            handles = handles if len(handles) >= len(drawn) else drawn
+            style, logy = shared[key] if shared else (None, None)
+            handles += _draw(ax, key, labels.get(key, key), sub, lay, colors, suffix, style, logy)
+        handles = _legend_handles(handles)
         if len(panels) == 1 and len(handles) > 1:
-            axes[0].legend(fontsize=8)
+            axes[0].legend(handles=handles, fontsize=8)
         elif len(handles) > 1:
-            fig.legend(handles=handles, loc="outside lower center", ncols=5, fontsize=9)
+            fig.legend(handles=handles, loc="outside lower center", ncols=3, fontsize=9)
         paths.append(_save(fig, sweep / f"summary_{_safe(key)}.png"))
     if len(panels) == 1:
         ncols = min(3, len(keys))
@@ -300,10 +329,12 @@ def save_report_figures(sweep: Path, swept: list[str], rows, keys, labels: dict)
     handles = []
     for ax, (key, (suffix, sub, lay)) in zip(axes, cells, strict=False):
         panel = "\n" + suffix.strip() if suffix else ""  # narrow panels: on a line of its own
-        drawn = _draw(ax, key, labels.get(key, key), sub, lay, colors, panel)
-        handles = handles if len(handles) >= len(drawn) else drawn
+        style, logy = shared[key] if shared else (None, None)
+        drawn = _draw(ax, key, labels.get(key, key), sub, lay, colors, panel, style, logy)
+        handles = handles + drawn if shared else max(handles, drawn, key=len)
     for ax in axes[len(cells) :]:
         ax.set_visible(False)
+    handles = _legend_handles(handles)
     if len(handles) > 1:
         fig.legend(
             handles=handles, loc="outside lower center", ncols=min(4, len(handles)), fontsize=9
@@ -311,3 +342,32 @@ def save_report_figures(sweep: Path, swept: list[str], rows, keys, labels: dict)
     fig.suptitle(f"{sweep.name}: mean ± std over seeds and batch members", fontsize=11)
     paths.append(_save(fig, sweep / "summary.png"))
     return paths
+
+
+def _shared(panels, keys, colors) -> dict:
+    """{key: (style, logy)} for faceted figures: one colour and marker per line across the
+    panels (a line missing from a panel, its jobs failed, shifts no other), and one y scale
+    per metric."""
+    names = []
+    for _, sub, lay in panels:
+        names += [n for n in _groups(sub, lay[2])[0] if n not in names]
+    names.sort(key=lambda n: sort_key(n.split("=", 1)[-1]))
+    _, sub, lay = panels[0]
+    rows = [r for _, part, _ in panels for r in part]
+    style = _styles(rows, lay[2], names, colors, False)
+    out = {}
+    for key in keys:
+        ys = []
+        for _, part, lay in panels:
+            cats = sorted({r.setting[lay[0]] for r in part}, key=sort_key) if lay[0] else [""]
+            ys += [y for *_, mean, _std in _series(part, key, lay, cats) for y in mean]
+        out[key] = (style, _log_scale(ys))
+    return out
+
+
+def _legend_handles(handles: list) -> list:
+    """One handle per label, in order of first appearance, the nominal law's last."""
+    seen: dict = {}
+    for h in handles:
+        seen.setdefault(h.get_label(), h)
+    return sorted(seen.values(), key=lambda h: "nominal" in h.get_label())

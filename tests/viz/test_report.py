@@ -78,3 +78,52 @@ def test_too_many_lines_get_a_panel_per_facet_value(tmp_path, graphs, budgets, g
             np.testing.assert_allclose(y, want)
     paths = report_figures.save_report_figures(tmp_path, swept, rows, ["mean_velocity_drift"], {})
     assert [p.name for p in paths] == ["summary_mean_velocity_drift.png", "summary.png"]
+
+
+@pytest.mark.parametrize(
+    "failed", [(), (("six", 10, "oldest"),)], ids=["all-ok", "one-line-missing"]
+)
+def test_facet_panels_share_colours_scale_and_one_nominal(tmp_path, failed):
+    """Across the panels of a faceted figure a rule keeps its colour (also where one panel
+    lacks a rule's line because its jobs failed), the y scale is one for all panels of the
+    metric, and the nominal law is drawn once per panel, in grey, its legend entry last, also
+    where a failed job leaves the groups' nominal points of unequal length."""
+    rules = ("loo", "oldest", "largest_std")
+    n = 0
+    for g in ("tetra", "six"):
+        for b in (10, 25):
+            for rule in rules:
+                for t in (1, 2, 3):
+                    over = [f"graph={g}", f"gp.budget={b}", f"gp.data.threshold={t}",
+                            f"gp.data.replace={rule}"]  # fmt: skip
+                    nominal = {"mean_velocity_drift": 500.0 if g == "six" else 160.0}
+                    metrics = run_metrics(
+                        {"mean_velocity_drift": [b * t**3 * (1 + rules.index(rule))]},
+                        nominal=nominal,
+                    )
+                    if (g, b, rule) in failed and t == 2:
+                        make_job(tmp_path, str(n), over, error={"type": "X", "message": "x"})
+                    elif (g, b, rule) not in failed or t != 2:
+                        make_job(tmp_path, str(n), over, metrics)
+                    n += 1
+    swept, rows = report.aggregate(report.jobs(tmp_path), ["mean_velocity_drift"])
+    layout = report_figures.figure_layout(swept, rows)
+    _, _, panels = report_figures._panels(rows, layout)
+    assert len(panels) == 4
+    colors = report_figures._colors(10)
+    shared = report_figures._shared(panels, ["mean_velocity_drift"], colors)
+    style, logy = shared["mean_velocity_drift"]
+    assert bool(logy) is True  # means from 10 to 2025: one scale for all panels
+    seen = {}
+    for suffix, sub, lay in panels:
+        ax = Figure().add_subplot()
+        drawn = report_figures._draw(ax, "mean_velocity_drift", "t", sub, lay, colors, suffix,
+                                     style, logy)  # fmt: skip
+        assert ax.get_yscale() == "log"
+        labels = [h.get_label() for h in drawn]
+        assert labels.count("nominal") == 1 and labels[-1] == "nominal"
+        assert not any("(nominal)" in label for label in labels)
+        for h in drawn:
+            seen.setdefault(h.get_label(), h.get_color())
+            assert h.get_color() == seen[h.get_label()], (suffix, h.get_label())
+    assert len(seen) == 4  # the three rules and the nominal law

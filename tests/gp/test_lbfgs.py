@@ -122,6 +122,16 @@ def test_log_coordinates_keep_a_gradient_at_tiny_and_huge_values():
     torch.testing.assert_close(v, torch.ones(5, dtype=DT), rtol=1e-6, atol=0)
 
 
+@pytest.mark.parametrize(("lo", "hi", "minimum"), [(0.0, 2.0, 1.0), (0.5, 3.0, 1.0)])
+def test_the_line_search_step_is_exact_for_a_cubic(lo, hi, minimum):
+    """phi(t) = t^3 - 3 t has its local minimum at t = 1: the cubic through the bracket's
+    values and slopes is phi, and its minimizer (Nocedal and Wright, eq. 3.59) is 1."""
+    phi = [t**3 - 3.0 * t for t in (lo, hi)]
+    slope = [3.0 * t**2 - 3.0 for t in (lo, hi)]
+    args = [torch.tensor([v], dtype=DT) for v in (hi, lo, phi[0], slope[0], hi, phi[1], slope[1])]
+    assert float(_next_step(*args)) == pytest.approx(minimum, rel=1e-12)
+
+
 @pytest.mark.parametrize(
     ("lo", "hi", "minimum"), [(0.0, 1.0, 0.3), (0.2, 2.0, 0.9), (0.0, 1.0, 0.05)]
 )

@@ -1,4 +1,4 @@
-"""benchmarks/gpu.py, the prepared GPU check, run as it runs where no GPU is (``--device cpu
+"""benchmarks/gpu_check.py, the prepared GPU check, run as it runs where no GPU is (``--device cpu
 --size tiny``): its files and rows, the loop rate each run reports against its own agents and
 steps, and a clear refusal of ``--device cuda`` without a CUDA device (no speed is asserted)."""
 
@@ -9,7 +9,7 @@ import json
 import pytest
 import torch
 
-from benchmarks import gpu
+from benchmarks import gpu_check as gpu
 
 
 def test_the_cpu_dry_run_writes_every_row(tmp_path):

@@ -8,11 +8,11 @@
 3. The 10,000-agent learning run of ``benchmarks/big_learning.py`` (3D Henneberg, SGPR, 30,000
    GPs) on the GPU: wall time, fit time and the device's peak memory.
 
-    python -m benchmarks.gpu [--size tiny|quick|full] [--device cuda] [--out DIR]
+    python -m benchmarks.gpu_check [--size tiny|quick|full] [--device cuda] [--out DIR]
 
 It writes ``DIR/gpu.json`` and ``DIR/gpu.md`` (rows as in ``benchmarks/results.md``) and exits 1
 where a step failed (the others still run). ``--device cpu --size tiny`` runs the same code on
-the CPU, which is how it is tested where no GPU is (``tests/benchmarks/test_gpu.py``).
+the CPU, which is how it is tested where no GPU is (``tests/benchmarks/test_gpu_check.py``).
 """
 
 from __future__ import annotations
@@ -86,8 +86,8 @@ def run(size: str, device: str) -> list[Row]:
     """The three steps at ``size`` on ``device`` (the B = 1024 run also on the CPU)."""
     rows = [gpu_tests(device)]
     batch, steps = pick(size, (8, 40), (1024, 200), (1024, 1000))
-    here = spawn("gpu", "tetra", device, 4, batch, steps)
-    cpu = spawn("gpu", "tetra", "cpu", 4, batch, steps)
+    here = spawn("gpu_check", "tetra", device, 4, batch, steps)
+    cpu = spawn("gpu_check", "tetra", "cpu", 4, batch, steps)
     case = f"tetra learning, B = {batch}, {steps} steps, exact GP"
     rows.append(Row("gpu", f"{case}: loop on {device}", "agent-steps/s",
                     here["agent_steps_per_s"], True, peer="the CPU, one thread",
@@ -96,7 +96,7 @@ def run(size: str, device: str) -> list[Row]:
                     f"(CPU), fits {here['fit_time_s']:.1f} s and {cpu['fit_time_s']:.1f} s",
                     extra={"device": here, "cpu": cpu}))  # fmt: skip
     n, steps = pick(size, (50, 40), (10_000, 100), (10_000, 1000))
-    big = spawn("gpu", "henneberg", device, n, 1, steps)
+    big = spawn("gpu_check", "henneberg", device, n, 1, steps)
     case = f"learning run, n = {n} (3D), SGPR, {steps} steps, on {device}"
     rows.append(Row("gpu", f"{case}: wall time", "s", big["wall_s"], False,
                     notes=f"{big['fits']} fits of {3 * n} GPs, {big['fit_time_s']:.0f} s of "
@@ -110,11 +110,11 @@ def run(size: str, device: str) -> list[Row]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
-        prog="python -m benchmarks.gpu", description=__doc__.split("\n")[0]
+        prog="python -m benchmarks.gpu_check", description=__doc__.split("\n")[0]
     )
     ap.add_argument("--size", choices=SIZES, default="full")
     ap.add_argument("--device", default="cuda")
-    ap.add_argument("--out", default="benchmarks/gpu")
+    ap.add_argument("--out", default="benchmarks/gpu_check")
     args = ap.parse_args(argv)
     import torch
 
@@ -134,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     (out / "gpu.json").write_text(json.dumps(report, indent=1) + "\n")
     where = info.get("gpu", info["cpu"])
     head = (f"Measured {started} on {where} (CPU: {info['cpu']}, {info['cores']} cores), torch "
-            f"{info['torch']}; `python -m benchmarks.gpu --size {args.size} --device "
+            f"{info['torch']}; `python -m benchmarks.gpu_check --size {args.size} --device "
             f"{args.device}`.\n\n")  # fmt: skip
     notes = "".join(f"- {r.case}: {r.notes}\n" for r in rows if r.notes)
     text = head + markdown(rows) + ("\n" + notes if notes else "")

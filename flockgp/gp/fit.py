@@ -141,6 +141,7 @@ def minimize(
     batch_shape: tuple[int, ...] = (),
     subsets: bool = False,
     positive: Sequence[bool] | None = None,
+    group: int | None = None,
 ) -> float:
     """Minimize ``loss()`` over ``params`` for ``iters`` iterations.
 
@@ -159,6 +160,8 @@ def minimize(
         positive: per parameter, whether L-BFGS moves it in log coordinates (the raw value
             of a softplus-constrained positive quantity, :func:`positive_flags`); Adam moves
             the raw values.
+        group: with ``subsets``, the most GPs of one evaluation (L-BFGS,
+            :func:`flockgp.gp.lbfgs.batched_lbfgs`); None: all of a round's.
 
     Returns:
         The wall time [s].
@@ -177,7 +180,7 @@ def minimize(
         for _ in range(iters):
             opt.step(closure)
     else:
-        batched_lbfgs(params, loss, tuple(batch_shape), options.lr, iters, subsets, positive)
+        batched_lbfgs(params, loss, tuple(batch_shape), options.lr, iters, subsets, positive, group)
     return time.perf_counter() - start
 
 

@@ -38,6 +38,7 @@ def batched_lbfgs(
     iters: int,
     subsets: bool = False,
     positive: Sequence[bool] | None = None,
+    group: int | None = None,
 ) -> None:
     """L-BFGS for each of the G = prod(batch_shape) independent problems of ``loss()`` at once.
 
@@ -60,7 +61,9 @@ def batched_lbfgs(
 
     The problems converge after different numbers of iterations, so that the later rounds
     are of a few problems: with ``subsets``, an evaluation computes the problems still
-    running alone.
+    running alone, and with a ``group`` in groups of at most that many, one call of ``loss``
+    and one backward pass each (a group's matrices stay in the CPU's caches where a whole
+    round's would not).
 
     Args:
         params: the parameters, each of shape (*batch_shape, ...).
@@ -78,6 +81,8 @@ def batched_lbfgs(
             coordinate u = log softplus(r), as scikit-learn moves its log-hyperparameters. A
             lengthscale that runs to 1e8 (a GP whose targets are noise) is then 18 units
             away, not 1e8; None: none is.
+        group: with ``subsets``, the most problems of one call of ``loss`` (a round takes
+            as many calls as its groups); None: one call a round.
 
     Raises:
         ValueError: a parameter without the batch shape leading, or ``positive`` not one
@@ -115,14 +120,9 @@ def batched_lbfgs(
         for p, part in zip(params, raw(x).split(sizes, 1), strict=True):
             p.copy_(part.reshape(p.shape))
 
-    def evaluate(x: Tensor, which: Tensor | None = None, strict: bool = False):
-        """Objectives (G,) and gradients (G, k) at x of the problems ``which`` (G,) (None:
-        all; every one unless ``subsets``); inf and 0 where not finite, or not evaluated, or
-        everywhere when the objective raised, unless ``strict``."""
-        assign(x)
-        index = None
-        if subsets and which is not None and not bool(which.all()):
-            index = which.nonzero().squeeze(1)
+    def call(index: Tensor | None, strict: bool) -> tuple[Tensor, Tensor] | None:
+        """loss(index) (all: None) and its gradient (G, k) in the raw parameters; None where
+        the objective raised (unless ``strict``)."""
         try:
             with torch.enable_grad():
                 value = loss() if index is None else loss(index)
@@ -130,16 +130,31 @@ def batched_lbfgs(
         except (torch.linalg.LinAlgError, NotPSDError, NanError):
             if strict:
                 raise
-            return x.new_full((g_count,), math.inf), torch.zeros_like(x)
+            return None
         pairs = zip(params, grads, strict=True)
-        g = flat([torch.zeros_like(p) if d is None else d for p, d in pairs])
+        return value.detach(), flat([torch.zeros_like(p) if d is None else d for p, d in pairs])
+
+    def evaluate(x: Tensor, which: Tensor | None = None, strict: bool = False):
+        """Objectives (G,) and gradients (G, k) at x of the problems ``which`` (G,) (None:
+        all; every one unless ``subsets``, in groups of ``group``); inf and 0 where not
+        finite, or not evaluated, or where the objective raised for their group, unless
+        ``strict``."""
+        assign(x)
+        f, g = x.new_full((g_count,), math.inf), torch.zeros_like(x)
+        if not subsets or which is None or (group is None and bool(which.all())):
+            out = call(None, strict)
+            if out is not None:
+                f, g = out[0].reshape(g_count).clone(), out[1]
+        else:
+            index = which.nonzero().squeeze(1)
+            for part in index.split(group) if group else (index,):
+                out = call(part, strict)
+                if out is not None:  # the other groups' rows of its gradient are 0
+                    f.index_copy_(0, part, out[0])
+                    g += out[1]
         if any_log:
             v = x.exp()
             g = torch.where(logs, g * (v / -torch.expm1(-v)), g)
-        if index is None:
-            f = value.detach().reshape(g_count).clone()
-        else:
-            f = x.new_full((g_count,), math.inf).index_copy_(0, index, value.detach())
         bad = ~torch.isfinite(f) | ~torch.isfinite(g).all(1)
         return f.masked_fill_(bad, math.inf), g.masked_fill_(bad.unsqueeze(1), 0.0)
 

@@ -59,6 +59,10 @@ __all__ = ["FIT_CHUNK_BYTES", "GPModel", "ModelKind", "make_model"]
 #: trades memory for speed, bounding a fit's peak memory whatever the number of agents while
 #: keeping chunks of many GPs, large enough for the batched kernels to run efficiently
 FIT_CHUNK_BYTES = 256 * 2**20
+#: the most bytes of one of the fit's matrices (:meth:`GPModel._matrix_entries` per GP) that
+#: one evaluation of an L-BFGS round holds on the CPU: the GPs of a round are evaluated in
+#: groups whose matrices stay in the caches (:meth:`GPModel.eval_group`)
+EVAL_GROUP_BYTES = 2**20
 
 
 class ModelKind(str, Enum):
@@ -550,6 +554,26 @@ class GPModel(gpytorch.models.GP):
         """
         return None
 
+    def eval_group(self, m: int) -> int | None:
+        """The most GPs of one evaluation of an L-BFGS round at m points.
+
+        The GPs still running are evaluated in groups of this many
+        (:func:`flockgp.gp.lbfgs.batched_lbfgs`). On the CPU, as many as
+        :data:`EVAL_GROUP_BYTES` of one of the fit's matrices allow, at least one, so that a
+        group's matrices stay in the caches. On a GPU, None: one evaluation a round, the
+        batch the device wants.
+
+        Args:
+            m: the data width.
+
+        Returns:
+            The group size, or None.
+        """
+        if self.device.type != "cpu":
+            return None
+        size = torch.finfo(self.dtype).bits // 8
+        return max(1, EVAL_GROUP_BYTES // max(1, size * self._matrix_entries(m)))
+
     def _matrix_entries(self, m: int) -> int:
         """Entries of one of the fit's matrices per GP: m x m (exact GP)."""
         return m * m
@@ -718,7 +742,10 @@ class GPModel(gpytorch.models.GP):
                 else:  # pragma: no cover - a kernel with parameters shared over the batch
                     objective, shape = (lambda: self.objective(tx, ty).sum()), ()
                 positive = positive_flags((self.likelihood, self.covar_module), params)
-                minimize(params, objective, self.fit_options, iters, shape, subsets, positive)
+                group = self.eval_group(ty.shape[-1])
+                minimize(
+                    params, objective, self.fit_options, iters, shape, subsets, positive, group
+                )
         finally:
             self.eval()
 

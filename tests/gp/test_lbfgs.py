@@ -183,3 +183,33 @@ def test_positive_flags_are_the_softplus_constrained_parameters():
         "raw_exp", gpytorch.constraints.Positive(transform=torch.exp, inv_transform=torch.log)
     )
     assert positive_flags([other], list(other.parameters())) == [False, False]
+
+
+@pytest.mark.parametrize("group", [1, 2])
+def test_groups_evaluate_a_round_in_parts_and_change_no_iterate(group):
+    """With a group size, a round's running problems are evaluated in calls of at most that
+    many (each with its own backward pass), and every problem's iterates are those of the
+    ungrouped run, to the last bit (a problem's value and gradient are its own)."""
+    start = torch.tensor([[-1.2, 1.0], [0.0, 0.0], [0.0, 0.5]], dtype=DT)
+    runs, sizes = {}, {}
+    for g in (None, group):
+        joint = torch.nn.Parameter(start.clone())
+        seen = []
+
+        def loss(index=None, joint=joint, seen=seen):
+            rows = torch.arange(3) if index is None else index
+            seen.append(len(rows))
+            return _problems(joint)[rows]
+
+        batched_lbfgs([joint], loss, (3,), 1.0, 200, subsets=True, group=g)
+        runs[g], sizes[g] = joint.detach().clone(), seen
+    torch.testing.assert_close(runs[group], runs[None], rtol=0, atol=0)
+    assert max(sizes[group][1:]) <= group < max(sizes[None][1:])
+
+
+@pytest.mark.parametrize(("m", "want"), [(25, 209), (200, 3), (500, 1)])
+def test_an_evaluation_group_holds_a_cache_sized_matrix(m, want):
+    """The exact GP's group at m points in float64: 2^20 bytes of m x m matrices, at least
+    one GP."""
+    model = make_model("exact", batch_shape=(4, 1, 3)).double()
+    assert model.eval_group(m) == want

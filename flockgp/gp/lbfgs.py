@@ -27,6 +27,8 @@ LBFGS_TOLERANCE_GRAD, LBFGS_TOLERANCE_CHANGE = 1e-7, 1e-9
 #: L-BFGS: ... or when its objective changes by less than this relative to max(|f|, 1) in one
 #: iteration: scipy's L-BFGS-B test, at its default factr = 1e7 (times the float64 epsilon)
 LBFGS_TOLERANCE_RELATIVE = 1e7 * 2.220446049250313e-16
+#: log coordinates: below this u (and raw value), softplus(r) = e^r to round-off, so r = u
+LOG_LINEAR = -30.0
 
 
 @torch.no_grad()
@@ -45,13 +47,17 @@ def batched_lbfgs(
     Nocedal and Wright, Algorithm 7.4, with a weak Wolfe line search: every state (the
     parameters flattened to (G, k), the curvature pairs, the step, the bracket of the line
     search, the stopping test, the count of evaluations) is per problem, so a problem's
-    iterates do not depend on the others (:class:`flockgp.gp.fit.FitOptions`). The problems
-    run asynchronously: each evaluation (a round) computes every running problem at its own
-    next point, whether that is a trial step of its line search or the first of its next
-    iteration, so that the rounds are as many as the evaluations of the problem that takes
-    the most, not the sum over iterations of the longest line search. At most ``iters``
-    iterations and 1.25 ``iters`` evaluations per problem (torch's default ``max_eval``).
-    The parameters are left at the last accepted iterate.
+    iterates do not depend on the others (:class:`flockgp.gp.fit.FitOptions`): to the last
+    bit without log coordinates; with them, to the round-off of the elementwise maps
+    (torch's vectorized and scalar kernels may round an entry differently by its place in
+    the tensor). The problems run asynchronously: each evaluation (a round) computes every
+    running problem at its own next point, whether that is a trial step of its line search
+    or the first of its next iteration, so that the rounds are as many as the evaluations of
+    the problem that takes the most, not the sum over iterations of the longest line search.
+    At most ``iters`` iterations and max(2, 1.25 ``iters``) evaluations per problem (torch's
+    default ``max_eval``). The parameters are left at each problem's last accepted iterate,
+    also where the objective raises an error that propagates; a problem that never moved
+    keeps its start exactly.
 
     The line search's first trial is the quasi-Newton step 1 (with no curvature pairs
     ``lr * min(1, 1 / |g|_1)``, as torch's); it doubles the step while the sufficient
@@ -85,11 +91,15 @@ def batched_lbfgs(
             as many calls as its groups); None: one call a round.
 
     Raises:
-        ValueError: a parameter without the batch shape leading, or ``positive`` not one
-            flag per parameter.
+        ValueError: no parameters, ``iters`` below 1, a parameter without the batch shape
+            leading, or ``positive`` not one flag per parameter.
         torch.linalg.LinAlgError: an objective that is not finite at the start (an error
             the objective raises there propagates).
     """
+    if not params:
+        raise ValueError("no parameters to minimize over")
+    if iters < 1:
+        raise ValueError(f"iters={iters}: at least one iteration")
     nb = len(batch_shape)
     for p in params:
         if tuple(p.shape[:nb]) != batch_shape:
@@ -105,19 +115,28 @@ def batched_lbfgs(
         return torch.cat([t.reshape(g_count, -1) for t in tensors], 1)
 
     # the columns of x in log coordinates: raw r = softplus^-1(e^u) = v + log(1 - e^-v),
-    # v = e^u, and dr/du = v / (1 - e^-v) (-> 1 as v -> 0, v as v -> inf)
+    # v = e^u, and dr/du = v / (1 - e^-v) (-> 1 as v -> 0, v as v -> inf); below
+    # LOG_LINEAR, where softplus(r) = e^r to round-off, r = u and dr/du = 1 (no underflow)
     logs = torch.tensor(positive, dtype=torch.bool).repeat_interleave(torch.tensor(sizes))
-    logs = logs.to(params[0].device) if params else logs
+    logs = logs.to(params[0].device)
     any_log = bool(logs.any())
 
     def raw(x: Tensor) -> Tensor:
         if not any_log:
             return x
         v = x.exp()
-        return torch.where(logs, v + torch.log(-torch.expm1(-v)), x)
+        r = torch.where(x < LOG_LINEAR, x, v + torch.log(-torch.expm1(-v)))
+        return torch.where(logs, r, x)
 
     def assign(x: Tensor) -> None:
         for p, part in zip(params, raw(x).split(sizes, 1), strict=True):
+            p.copy_(part.reshape(p.shape))
+
+    def finish(x: Tensor, moved: Tensor) -> None:
+        """The parameters at each problem's last accepted iterate; a problem that never
+        moved keeps its start exactly (no round trip through log coordinates)."""
+        r = torch.where(moved.unsqueeze(1), raw(x), start)
+        for p, part in zip(params, r.split(sizes, 1), strict=True):
             p.copy_(part.reshape(p.shape))
 
     def call(index: Tensor | None, strict: bool) -> tuple[Tensor, Tensor] | None:
@@ -154,16 +173,22 @@ def batched_lbfgs(
                     g += out[1]
         if any_log:
             v = x.exp()
-            g = torch.where(logs, g * (v / -torch.expm1(-v)), g)
+            dr = torch.where(x < LOG_LINEAR, 1.0, v / -torch.expm1(-v))
+            g = torch.where(logs, g * dr, g)
         bad = ~torch.isfinite(f) | ~torch.isfinite(g).all(1)
         return f.masked_fill_(bad, math.inf), g.masked_fill_(bad.unsqueeze(1), 0.0)
 
-    x = flat([p.detach() for p in params]).clone()
-    if any_log:  # u = log softplus(r), = r where softplus(r) = e^r in floating point
-        x = torch.where(logs, torch.where(x < -30.0, x, torch.nn.functional.softplus(x).log()), x)
-    f, g = evaluate(x, strict=True)
+    start = flat([p.detach() for p in params]).clone()
+    x = start
+    if any_log:  # u = log softplus(r), = r where softplus(r) = e^r to round-off
+        u = torch.where(start < LOG_LINEAR, start, torch.nn.functional.softplus(start).log())
+        x = torch.where(logs, u, start)
+    everyone = torch.ones(g_count, dtype=torch.bool, device=x.device)
+    try:
+        f, g = evaluate(x, everyone, strict=True)
+    finally:
+        finish(x, ~everyone)
     if not bool(torch.isfinite(f).all()):
-        assign(x)
         raise torch.linalg.LinAlgError("the objective is not finite at the starting point")
     rows = torch.arange(g_count, device=x.device)
     active = g.abs().amax(1) > LBFGS_TOLERANCE_GRAD
@@ -208,62 +233,68 @@ def batched_lbfgs(
     lo, f_lo, d_lo, g_lo = torch.zeros_like(t), f.clone(), slope.clone(), g.clone()
     hi, f_hi, d_hi = torch.full_like(t, math.inf), torch.full_like(t, math.inf), torch.zeros_like(t)
     tries = torch.zeros_like(evals)  # trial steps of the current line search
-    while bool(active.any()):
-        # one round: every problem still running evaluates its own next trial step
-        ft, gt = evaluate(torch.where(active.unsqueeze(1), x + t.unsqueeze(1) * d, x), active)
-        evals += active
-        tries += active
-        dt = (gt * d).sum(1)
-        decrease = ft <= f + c1 * t * slope  # False where not finite
-        accept = active & decrease & (dt >= c2 * slope)
-        longer = active & decrease & ~accept
-        shorter = active & ~decrease
-        lo, f_lo, d_lo = (torch.where(longer, a, b) for a, b in ((t, lo), (ft, f_lo), (dt, d_lo)))
-        g_lo = torch.where(longer.unsqueeze(1), gt, g_lo)
-        hi, f_hi, d_hi = (torch.where(shorter, a, b) for a, b in ((t, hi), (ft, f_hi), (dt, d_hi)))
-        # out of evaluations: the longest step with sufficient decrease (none: stop there)
-        spent = active & ~accept & ((tries >= LBFGS_LINE_SEARCH_EVALS) | (evals >= max_evals))
-        fallback = spent & (lo > 0)
-        active &= ~(spent & ~fallback)
-        moved = accept | fallback
-        if bool(moved.any()):
-            step = torch.where(accept, t, lo)
-            f_new = torch.where(accept, ft, f_lo)
-            g_new = torch.where(accept.unsqueeze(1), gt, g_lo)
-            s = step.unsqueeze(1) * d
-            y = g_new - g
-            sy = (s * y).sum(1)
-            ok = moved & (sy > 1e-10)
-            slot = pushed % LBFGS_HISTORY
-            hist_s[slot, rows] = torch.where(ok.unsqueeze(1), s, hist_s[slot, rows])
-            hist_y[slot, rows] = torch.where(ok.unsqueeze(1), y, hist_y[slot, rows])
-            rho[slot, rows] = torch.where(ok, 1.0 / torch.where(ok, sy, 1.0), rho[slot, rows])
-            gamma = torch.where(ok, sy / torch.where(ok, (y * y).sum(1), 1.0), gamma)
-            pushed += ok
-            scale = torch.maximum(f.abs(), f_new.abs()).clamp(min=1.0)
-            converged = (
-                (g_new.abs().amax(1) <= LBFGS_TOLERANCE_GRAD)
-                | (s.abs().amax(1) <= LBFGS_TOLERANCE_CHANGE)
-                | ((f_new - f).abs() <= LBFGS_TOLERANCE_RELATIVE * scale)
+    try:
+        while bool(active.any()):
+            # one round: every problem still running evaluates its own next trial step
+            ft, gt = evaluate(torch.where(active.unsqueeze(1), x + t.unsqueeze(1) * d, x), active)
+            evals += active
+            tries += active
+            dt = (gt * d).sum(1)
+            decrease = ft <= f + c1 * t * slope  # False where not finite
+            accept = active & decrease & (dt >= c2 * slope)
+            longer = active & decrease & ~accept
+            shorter = active & ~decrease
+            lo, f_lo, d_lo = (
+                torch.where(longer, a, b) for a, b in ((t, lo), (ft, f_lo), (dt, d_lo))
             )
-            x = torch.where(moved.unsqueeze(1), x + s, x)
-            f = torch.where(moved, f_new, f)
-            g = torch.where(moved.unsqueeze(1), g_new, g)
-            steps += moved
-            active &= ~(moved & (converged | (steps >= iters) | (evals >= max_evals)))
-            # the problems that moved start their next line search from the new iterate
-            d_new, slope_new, t_new = direction(moved)
-            fresh = moved.unsqueeze(1)
-            d = torch.where(fresh, d_new, d)
-            slope, t = torch.where(moved, slope_new, slope), torch.where(moved, t_new, t)
-            lo, hi = torch.where(moved, 0.0, lo), torch.where(moved, math.inf, hi)
-            f_lo, d_lo = torch.where(moved, f, f_lo), torch.where(moved, slope, d_lo)
-            g_lo = torch.where(fresh, g, g_lo)
-            tries.masked_fill_(moved, 0)
-        # the others' next trial: twice as long until bracketed, then the bracket's cubic
-        searching = active & ~moved
-        t = torch.where(searching, _next_step(t, lo, f_lo, d_lo, hi, f_hi, d_hi), t)
-    assign(x)
+            g_lo = torch.where(longer.unsqueeze(1), gt, g_lo)
+            hi, f_hi, d_hi = (
+                torch.where(shorter, a, b) for a, b in ((t, hi), (ft, f_hi), (dt, d_hi))
+            )
+            # out of evaluations: the longest step with sufficient decrease (none: stop there)
+            spent = active & ~accept & ((tries >= LBFGS_LINE_SEARCH_EVALS) | (evals >= max_evals))
+            fallback = spent & (lo > 0)
+            active &= ~(spent & ~fallback)
+            moved = accept | fallback
+            if bool(moved.any()):
+                step = torch.where(accept, t, lo)
+                f_new = torch.where(accept, ft, f_lo)
+                g_new = torch.where(accept.unsqueeze(1), gt, g_lo)
+                s = step.unsqueeze(1) * d
+                y = g_new - g
+                sy = (s * y).sum(1)
+                ok = moved & (sy > 1e-10)
+                slot = pushed % LBFGS_HISTORY
+                hist_s[slot, rows] = torch.where(ok.unsqueeze(1), s, hist_s[slot, rows])
+                hist_y[slot, rows] = torch.where(ok.unsqueeze(1), y, hist_y[slot, rows])
+                rho[slot, rows] = torch.where(ok, 1.0 / torch.where(ok, sy, 1.0), rho[slot, rows])
+                gamma = torch.where(ok, sy / torch.where(ok, (y * y).sum(1), 1.0), gamma)
+                pushed += ok
+                scale = torch.maximum(f.abs(), f_new.abs()).clamp(min=1.0)
+                converged = (
+                    (g_new.abs().amax(1) <= LBFGS_TOLERANCE_GRAD)
+                    | (s.abs().amax(1) <= LBFGS_TOLERANCE_CHANGE)
+                    | ((f_new - f).abs() <= LBFGS_TOLERANCE_RELATIVE * scale)
+                )
+                x = torch.where(moved.unsqueeze(1), x + s, x)
+                f = torch.where(moved, f_new, f)
+                g = torch.where(moved.unsqueeze(1), g_new, g)
+                steps += moved
+                active &= ~(moved & (converged | (steps >= iters) | (evals >= max_evals)))
+                # the problems that moved start their next line search from the new iterate
+                d_new, slope_new, t_new = direction(moved)
+                fresh = moved.unsqueeze(1)
+                d = torch.where(fresh, d_new, d)
+                slope, t = torch.where(moved, slope_new, slope), torch.where(moved, t_new, t)
+                lo, hi = torch.where(moved, 0.0, lo), torch.where(moved, math.inf, hi)
+                f_lo, d_lo = torch.where(moved, f, f_lo), torch.where(moved, slope, d_lo)
+                g_lo = torch.where(fresh, g, g_lo)
+                tries.masked_fill_(moved, 0)
+            # the others' next trial: twice as long until bracketed, then the bracket's cubic
+            searching = active & ~moved
+            t = torch.where(searching, _next_step(t, lo, f_lo, d_lo, hi, f_hi, d_hi), t)
+    finally:
+        finish(x, steps > 0)
 
 
 def _next_step(t, lo, f_lo, d_lo, hi, f_hi, d_hi) -> Tensor:

@@ -204,7 +204,7 @@ def test_groups_evaluate_a_round_in_parts_and_change_no_iterate(group):
         batched_lbfgs([joint], loss, (3,), 1.0, 200, subsets=True, group=g)
         runs[g], sizes[g] = joint.detach().clone(), seen
     torch.testing.assert_close(runs[group], runs[None], rtol=0, atol=0)
-    assert max(sizes[group][1:]) <= group < max(sizes[None][1:])
+    assert max(sizes[group]) <= group < max(sizes[None][1:])  # the start's call too
 
 
 @pytest.mark.parametrize(("m", "want"), [(25, 209), (200, 3), (500, 1)])
@@ -213,3 +213,51 @@ def test_an_evaluation_group_holds_a_cache_sized_matrix(m, want):
     one GP."""
     model = make_model("exact", batch_shape=(4, 1, 3)).double()
     assert model.eval_group(m) == want
+
+
+@pytest.mark.parametrize("positive", [False, True])
+def test_a_problem_that_never_moves_keeps_its_start_exactly(positive):
+    """Rows at their minimum (zero gradient) and a row at r = -800, where softplus(r) = 0 in
+    float64 (gradient 0), are left bit for bit where they started, beside a row that moves;
+    no round trip through log coordinates changes them, and r = -800 is no error."""
+    start = torch.tensor([[30.0], [-800.0], [0.3]], dtype=DT)
+    raw = torch.nn.Parameter(start.clone())
+    target = torch.nn.functional.softplus(torch.tensor([30.0, 1.0, 2.0], dtype=DT))
+
+    def loss():
+        v = torch.nn.functional.softplus(raw)[:, 0]
+        return (v - target) ** 2
+
+    batched_lbfgs([raw], loss, (3,), 1.0, 50, positive=[positive])
+    assert torch.equal(raw.detach()[:2], start[:2])
+    v = float(torch.nn.functional.softplus(raw.detach()[2, 0]))
+    assert v == pytest.approx(float(target[2]), rel=1e-6)
+
+
+def test_an_error_from_the_objective_leaves_the_last_accepted_iterate():
+    """An error the objective raises (here at the first trial step) propagates, and the
+    parameters are those of the last accepted iterate (here the start), not the trial
+    point being evaluated."""
+    start = torch.tensor([[0.0, 0.0]], dtype=DT)
+    x = torch.nn.Parameter(start.clone())
+    calls = []
+
+    def loss():
+        calls.append(1)
+        if len(calls) == 2:
+            raise RuntimeError("the objective failed")
+        return ((x - 1.0) ** 2).sum(1)
+
+    with pytest.raises(RuntimeError, match="the objective failed"):
+        batched_lbfgs([x], loss, (1,), 1.0, 10)
+    assert torch.equal(x.detach(), start)
+
+
+@pytest.mark.parametrize(
+    ("args", "match"), [(([], 10), "no parameters"), ((None, 0), "iters=0")], ids=["none", "iters"]
+)
+def test_bad_arguments_are_refused(args, match):
+    params, iters = args
+    params = [torch.nn.Parameter(torch.zeros(2, 1, dtype=DT))] if params is None else params
+    with pytest.raises(ValueError, match=match):
+        batched_lbfgs(params, lambda: torch.zeros(2, dtype=DT), (2,), 1.0, iters)

@@ -128,16 +128,18 @@ def batched_lbfgs(
         r = torch.where(x < LOG_LINEAR, x, v + torch.log(-torch.expm1(-v)))
         return torch.where(logs, r, x)
 
-    def assign(x: Tensor) -> None:
-        for p, part in zip(params, raw(x).split(sizes, 1), strict=True):
+    def write(r: Tensor) -> None:
+        """The raw values r (G, k) into the parameters."""
+        for p, part in zip(params, r.split(sizes, 1), strict=True):
             p.copy_(part.reshape(p.shape))
+
+    def assign(x: Tensor) -> None:
+        write(raw(x))
 
     def finish(x: Tensor, moved: Tensor) -> None:
         """The parameters at each problem's last accepted iterate; a problem that never
         moved keeps its start exactly (no round trip through log coordinates)."""
-        r = torch.where(moved.unsqueeze(1), raw(x), start)
-        for p, part in zip(params, r.split(sizes, 1), strict=True):
-            p.copy_(part.reshape(p.shape))
+        write(torch.where(moved.unsqueeze(1), raw(x), start))
 
     def call(index: Tensor | None, strict: bool) -> tuple[Tensor, Tensor] | None:
         """loss(index) (all: None) and its gradient (G, k) in the raw parameters; None where

@@ -119,6 +119,11 @@ def _merged_nominal(series) -> tuple | None:
     return np.asarray(ps), np.asarray([at[p][0] for p in ps]), np.asarray([at[p][1] for p in ps])
 
 
+def _categories(rows, x_key: str | None) -> list[str]:
+    """The x values of the rows, in order ([""] without an x key)."""
+    return sorted({r.setting[x_key] for r in rows}, key=sort_key) if x_key else [""]
+
+
 def _log_scale(ys) -> bool:
     """A log y axis: the means positive and spanning more than LOG_SPAN^2 (100x)."""
     return bool(_log(ys) and max(ys) / min(ys) > LOG_SPAN**2)
@@ -132,7 +137,7 @@ def _draw(
     last. ``panel`` (the facet's values) is added to the title; ``style`` ({group: (colour,
     marker)}) and ``logy`` are those of every panel of a figure (None: this panel's own)."""
     x_key, numeric, by = layout
-    categories = sorted({r.setting[x_key] for r in rows}, key=sort_key) if x_key else [""]
+    categories = _categories(rows, x_key)
     collapsed = _groups(rows, by)[1]
     series = _series(rows, key, layout, categories)
     ys = [y for *_, mean, _std in series for y in mean]
@@ -352,15 +357,14 @@ def _shared(panels, keys, colors) -> dict:
     for _, sub, lay in panels:
         names += [n for n in _groups(sub, lay[2])[0] if n not in names]
     names.sort(key=lambda n: sort_key(n.split("=", 1)[-1]))
-    _, sub, lay = panels[0]
     rows = [r for _, part, _ in panels for r in part]
-    style = _styles(rows, lay[2], names, colors, False)
+    style = _styles(rows, panels[0][2][2], names, colors, False)  # the keys left for lines
     out = {}
     for key in keys:
         ys = []
         for _, part, lay in panels:
-            cats = sorted({r.setting[lay[0]] for r in part}, key=sort_key) if lay[0] else [""]
-            ys += [y for *_, mean, _std in _series(part, key, lay, cats) for y in mean]
+            series = _series(part, key, lay, _categories(part, lay[0]))
+            ys += [y for *_, mean, _std in series for y in mean]
         out[key] = (style, _log_scale(ys))
     return out
 

@@ -16,7 +16,8 @@ schedule:            # when the learner samples, switches and refits (Assumption
   first_update: 0.05   # [s] of the first switch; null: update_every
   refit_growth: null   # refit hyperparameters (ML) when the data grew by this factor, and on the
                        # full budget; other switches recompute the posterior only (1.0: always;
-                       # null: the kind's, 2.0 for the exact GP, 1.0 for sgpr and svgp)
+                       # null: the kind's, 2.0 for the exact GP; for sgpr and svgp 1.25
+                       # from gp.model.inducing=50 on, 1.0 below)
   refit_every: null    # K: refit at every K-th switch instead (refit_growth null); null: by growth
 fit:                 # the hyperparameter fits
   _target_: flockgp.gp.fit.FitOptions

@@ -109,8 +109,8 @@ class Schedule:
         first_update: seconds of the first switch; None: ``update_every``.
         refit_growth: refit the hyperparameters when the data grew by this factor (1: at every
             switch); the other switches recompute the posterior only. None: the kind's
-            (:attr:`flockgp.gp.model.GPModel.refit_growth`: 2 for the exact GP, 1 for the
-            sparse kinds).
+            (:attr:`flockgp.gp.model.GPModel.refit_growth`: 2 for the exact GP; 1.25 for the
+            sparse kinds from M = 50 inducing points on, 1 below).
         refit_every: refit at every ``refit_every``-th switch instead (counted from the last
             fit), whatever the data's growth; None: by ``refit_growth``. The budget's first
             filling and the last switch refit under either rule.

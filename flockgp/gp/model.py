@@ -113,15 +113,20 @@ class GPModel(gpytorch.models.GP):
     """
 
     kind: ClassVar[ModelKind]
-    #: the data growth that refits the hyperparameters where the learner's schedule names none
-    #: (:class:`flockgp.gp.learner.Schedule`)
-    refit_growth: ClassVar[float] = 2.0
     #: the kinds by name, filled as their modules define them (:mod:`flockgp.gp` imports both)
     kinds: ClassVar[dict[ModelKind, type[GPModel]]] = {}
     #: the matrices that a fit holds at its peak, in (m, m) (exact) or (M, m + M) (sparse)
     #: matrices per GP: the kernel evaluations and the objective's intermediates that
     #: autograd keeps, and the backward pass's own, with a margin
     fit_matrices: ClassVar[int] = 12
+
+    @property
+    def refit_growth(self) -> float:
+        """The data growth that refits where the schedule names none: 2, the data's doublings.
+
+        The learner reads it where :class:`flockgp.gp.learner.Schedule` has no refit_growth.
+        """
+        return 2.0
 
     train_x: Tensor
     train_y: Tensor

@@ -7,12 +7,12 @@
   optimum (:func:`set_optimal_variational`).
 
 Both place their inducing points on the data at a refit (SGPR then learns them with the
-hyperparameters), and by default refit at every switch (``refit_growth`` 1). Under the exact
-GP's schedule (``gp.schedule.refit_growth=2``: at data doublings,
-:class:`flockgp.gp.learner.Schedule`), a switch between refits keeps each GP's inducing points
-or places new ones on the data, whichever bounds it better (:meth:`_Sparse.switch_data`), and
-rebuilds the posterior in closed form at the last hyperparameters (SGPR's collapsed posterior;
-SVGP's q(u) at its optimum).
+hyperparameters). By default they refit when the data grew by 25% (:data:`REFIT_GROWTH`) from
+M = 50 inducing points on, and at every switch below (``refit_growth`` 1; other growths by
+``gp.schedule.refit_growth``, :class:`flockgp.gp.learner.Schedule`). A switch between refits
+keeps each GP's inducing points or places new ones on the data, whichever bounds it better
+(:meth:`_Sparse.switch_data`), and rebuilds the posterior in closed form at the last
+hyperparameters (SGPR's collapsed posterior; SVGP's q(u) at its optimum).
 
 Ragged data (a validity mask, :class:`flockgp.gp.data.Variance`): the masked data points carry
 no information (zero rows of K_fu, zero targets), and a GP with c valid points below M keeps
@@ -53,6 +53,14 @@ __all__ = [
     "masked_kernels",
     "set_optimal_variational",
 ]
+
+#: the data growth that refits a sparse GP's hyperparameters from :data:`REFIT_GROWTH_FROM`
+#: inducing points on, where the schedule names none: at 25% more data. experiment=ablation_gp
+#: (docs/results.md) keeps every number within its seed spread there at M = 50 and 100, and
+#: loses the flock on some seeds at M = 10, which therefore refits at every switch.
+REFIT_GROWTH = 1.25
+#: the fewest inducing points that refit at :data:`REFIT_GROWTH`, not at every switch
+REFIT_GROWTH_FROM = 50
 
 
 def initial_inducing(train_x: Tensor, num: int) -> Tensor:
@@ -258,9 +266,6 @@ class _Sparse(GPModel):
     per GP (min(M, m) are used).
     """
 
-    #: every switch refits where the schedule names no growth (the exact GP's doublings moved
-    #: the results of experiment=ablation_gp beyond their seed spread, docs/results.md)
-    refit_growth: ClassVar[float] = 1.0
     optional_buffers: ClassVar[tuple[str, ...]] = (*GPModel.optional_buffers, "inducing_valid")
     width_state: ClassVar[dict[str, tuple[str, ...]]] = {
         **GPModel.width_state,
@@ -294,6 +299,15 @@ class _Sparse(GPModel):
         self.register_buffer("inducing_valid", None)
         n, B, d = self.batch_shape
         self._new_points(torch.zeros(n, B, d, 0, self.input_dim))
+
+    @property
+    def refit_growth(self) -> float:
+        """The data growth that refits where the schedule names none, by the inducing count.
+
+        :data:`REFIT_GROWTH` from :data:`REFIT_GROWTH_FROM` inducing points on, else 1 (every
+        switch).
+        """
+        return REFIT_GROWTH if self.inducing_count >= REFIT_GROWTH_FROM else 1.0
 
     def _new_points(self, z: Tensor) -> None:  # pragma: no cover - interface
         """Make the kind's inducing points z (n, B, d, M, p) (and what depends on them)."""

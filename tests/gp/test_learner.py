@@ -284,21 +284,35 @@ def test_bad_refit_every_names_its_key(kw, key):
     assert info.value.param == key
 
 
-@pytest.mark.parametrize(("kind", "every_switch"), [("exact", False), ("sgpr", True),
-                                                    ("svgp", True)])  # fmt: skip
-def test_a_kind_refits_on_its_own_schedule_where_none_is_named(kind, every_switch, gen):
+@pytest.mark.parametrize(
+    ("kind", "inducing", "growth"),
+    [("exact", None, 2.0), ("sgpr", 8, 1.0), ("svgp", 8, 1.0), ("sgpr", 49, 1.0),
+     ("sgpr", 50, 1.25), ("svgp", 50, 1.25), ("sgpr", 100, 1.25)],
+)  # fmt: skip
+def test_a_kind_refits_on_its_own_schedule_where_none_is_named(kind, inducing, growth, gen):
     """Schedule(refit_growth=None): the exact GP refits at data doublings, the sparse kinds at
-    every switch (GPModel.refit_growth)."""
-    model = CLASSES[kind] if kind == "exact" else functools.partial(CLASSES[kind], inducing=8)
+    every switch below 50 inducing points and at 25% more data from 50 on
+    (GPModel.refit_growth); the fits' data counts are those of that growth rule."""
+    model = CLASSES[kind] if inducing is None else functools.partial(CLASSES[kind],
+                                                                     inducing=inducing)  # fmt: skip
     schedule = Schedule(update_every=0.1, sample_every=0.05)
     fit = FitOptions(iters=2, warm_iters=1)
-    learner = GPLearner(model=model, budget=40, fit=fit, seed=0, schedule=schedule).bind(2, 1, 2)
+    budget = 40
+    learner = GPLearner(model=model, budget=budget, fit=fit, seed=0, schedule=schedule)
+    learner = learner.bind(2, 1, 2)
     assert learner.schedule.refit_growth is None
-    assert learner.refit_growth == (1.0 if every_switch else 2.0)
+    assert learner.refit_growth == growth
     for t in _stream(learner, gen, seconds=5.0):
         learner.maybe_switch(t)
+    at = learner.model.fit_at
     assert learner.switches >= 5
-    assert (len(learner.model.fit_at) == learner.switches) is every_switch
+    assert (len(at) == learner.switches) is (growth == 1.0)
+    want, fitted = [], 0  # the growth rule by hand: 2 new points a switch, up to the budget
+    for m in range(2, budget + 1, 2):
+        if fitted == 0 or m >= growth * fitted or m == budget:
+            want.append(m)
+            fitted = m
+    assert at == want, (at, want)
 
 
 @pytest.mark.parametrize("kind", list(CLASSES))

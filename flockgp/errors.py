@@ -106,7 +106,9 @@ def check_nonnegative(param: str, value: object) -> float:
     return float(value)
 
 
-def check_count(param: str, value: object, least: int = 1, why: str = "") -> int:
+def check_count(
+    param: str, value: object, least: int = 1, why: str = "", most: int | None = None
+) -> int:
     """Check that ``value`` is a whole number >= ``least`` (4.0 is accepted, 2.5, True are not).
 
     Args:
@@ -114,20 +116,23 @@ def check_count(param: str, value: object, least: int = 1, why: str = "") -> int
         value: the value to check.
         least: the smallest value accepted (1: a positive integer).
         why: what the value is for, added to the error.
+        most: the largest value accepted; None: no bound.
 
     Returns:
         ``value`` as an int.
 
     Raises:
-        ParameterError: naming ``param``, for a value that is not an integer >= ``least``.
+        ParameterError: naming ``param``, for a value that is not an integer >= ``least`` (and
+            <= ``most``).
     """
     want = "must be a positive integer" if least == 1 else f"must be an integer >= {least}"
+    want += f" and <= {most:,}" if most is not None else ""
     want += f" ({why})" if why else ""
     if isinstance(value, bool):
         raise ParameterError(param, value, want)
     try:
         x = int(value)  # type: ignore[arg-type]
-        ok = x == float(value) and x >= least  # type: ignore[arg-type]
+        ok = x == float(value) and x >= least and (most is None or x <= most)  # type: ignore[arg-type]
     except (TypeError, ValueError, OverflowError):
         ok = False
     if not ok:

@@ -11,8 +11,10 @@ from flockgp.errors import ParameterError
 
 __all__ = [
     "AUTO_THREADS_MIN_STATES",
+    "NUMBERS_PER_STATE",
     "apply_threads",
     "available_bytes",
+    "check_batch",
     "check_recording",
     "resolve_threads",
 ]
@@ -75,6 +77,33 @@ def available_bytes(device=None) -> int:
     return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
 
 
+#: the fewest numbers a run holds per agent state while it steps: the state, RK4's stages and
+#: the law's intermediates over the edges (docs/performance.md has a nominal run's count); a
+#: learner's GPs hold more
+NUMBERS_PER_STATE = 64
+
+
+def check_batch(sim, n: int) -> None:
+    """Refuse a batch whose states alone would not fit in memory, before anything is built.
+
+    A run of B scenarios of n agents holds at least :data:`NUMBERS_PER_STATE` numbers per agent
+    state while it steps; more than 80% of the device's memory (:func:`available_bytes`) is
+    refused. The records (:func:`check_recording`) and a learner's GP matrices
+    (:func:`flockgp.gp.learner.check_memory`) come on top.
+
+    Args:
+        sim: the run's :class:`flockgp.simulate.SimConfig` (batch, dtype, device).
+        n: the number of agents.
+
+    Raises:
+        ParameterError: ``batch``, where the states would not fit.
+    """
+    numbers = sim.batch * n * NUMBERS_PER_STATE
+    _refuse_beyond(
+        sim, numbers, "batch", f"{sim.batch} x {n} agents", "at least", "lower the batch"
+    )
+
+
 def check_recording(sim, n: int, variants: int) -> None:
     """Refuse a recording that would not fit in memory.
 
@@ -94,13 +123,16 @@ def check_recording(sim, n: int, variants: int) -> None:
     from flockgp.integrate import record_count
 
     records = record_count(sim.steps, sim.record_every)
-    size = torch.finfo(sim.torch_dtype).bits // 8
-    need = 8 * size * records * sim.batch * n * 3 * variants
+    numbers = 8 * records * sim.batch * n * 3 * variants
+    what = f"{records} records of {sim.batch} x {n} agents"
+    _refuse_beyond(sim, numbers, "record_every", what, "about", "record less often")
+
+
+def _refuse_beyond(sim, numbers: int, param: str, what: str, how: str, fix: str) -> None:
+    """Raise ParameterError naming ``sim.<param>`` where ``numbers`` of the run's dtype would
+    take more than 80% of its device's memory; ``what`` needs ``how`` ("about") that much."""
+    need = numbers * (torch.finfo(sim.torch_dtype).bits // 8)
     have = available_bytes(sim.device)
     if need > 0.8 * have:
-        raise ParameterError(
-            "record_every",
-            sim.record_every,
-            f"{records} records of {sim.batch} x {n} agents "
-            f"would need about {need / 2**30:.3g} GiB of {have / 2**30:.3g} GiB: record less often",
-        )
+        why = f"{what} would need {how} {need / 2**30:.3g} GiB of {have / 2**30:.3g} GiB: {fix}"
+        raise ParameterError(param, getattr(sim, param), why)

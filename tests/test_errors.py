@@ -37,6 +37,16 @@ def test_a_count_and_its_least_value(value, least, ok):
         assert ("for a GP" in str(exc.value)) and (str(least) in str(exc.value) or least == 1)
 
 
+@pytest.mark.parametrize("value,ok", [(4, True), (4.0, True), (5, False), (2**70, False)])
+def test_a_count_and_its_largest_value(value, ok):
+    if ok:
+        assert check_count("iters", value, most=4) == 4
+    else:
+        with pytest.raises(ParameterError, match="iters=") as exc:
+            check_count("iters", value, most=4, why="of one fit")
+        assert exc.value.param == "iters" and "<= 4 (of one fit)" in str(exc.value)
+
+
 @pytest.mark.parametrize(
     "value,want", [(None, "cpu"), ("cpu", "cpu"), (torch.device("cpu"), "cpu")]
 )

@@ -244,6 +244,9 @@ def run_variants(cfg: DictConfig, progress: bool = False, out_dir=None) -> dict[
         raise ConfigError("compare", list(cfg.compare), f"lists {twice[0]!r} twice")
     others = compared(cfg)
     nodes = {None: cfg.controller, **{v: controller_node(cfg, v) for v in others}}
+    with config_group("sim"):  # before any controller or GP allocates for the batch
+        runtime.check_batch(sim, graph.n)
+        runtime.check_recording(sim, graph.n, len(nodes))
     ctrls = {v: make_controller(cfg, node, sim, graph, dist) for v, node in nodes.items()}
     names = [c.name for c in ctrls.values()]
     for variant, ctrl in list(ctrls.items())[1:]:
@@ -258,8 +261,6 @@ def run_variants(cfg: DictConfig, progress: bool = False, out_dir=None) -> dict[
                 f"gp.schedule.sample_every={ctrl.learner.sample_every} is shorter than "
                 f"sim.dt={sim.dt}: the GPs sample every step"
             )
-    with config_group("sim"):
-        runtime.check_recording(sim, graph.n, len(ctrls))
     threads = runtime.apply_threads(cfg.get("threads", "auto"), graph.n * sim.batch)
     title = label(cfg, graph, dist.name, compare=others)
     log.info(start_line(f"{title}; {threads} thread(s)", out_dir))

@@ -22,6 +22,7 @@ from flockgp.gp.lbfgs import batched_lbfgs
 from flockgp.gp.linalg import jittered_cholesky, masked_gram
 
 __all__ = [
+    "MAX_ITERS",
     "FitOptions",
     "Optimizer",
     "batched_lbfgs",
@@ -30,6 +31,11 @@ __all__ = [
     "minimize",
     "positive_flags",
 ]
+
+#: the most iterations a fit takes: at about a millisecond an iteration for a small flock, a
+#: fit of more runs for minutes at every refit, which no setting of the paper's needs
+MAX_ITERS = 100_000
+ITERS_WHY = "iterations of one fit"
 
 
 class Optimizer(str, Enum):
@@ -99,12 +105,14 @@ class FitOptions:
 
     def __post_init__(self):
         self.optimizer = check_choice("optimizer", self.optimizer, Optimizer)
-        self.iters = check_count("iters", self.iters)
+        self.iters = check_count("iters", self.iters, most=MAX_ITERS, why=ITERS_WHY)
         if self.members is not None:
             self.members = check_count("members", self.members)
         self.lr = check_positive("lr", self.lr)
         self.warm_iters = (
-            self.iters if self.warm_iters is None else check_count("warm_iters", self.warm_iters)
+            self.iters
+            if self.warm_iters is None
+            else check_count("warm_iters", self.warm_iters, most=MAX_ITERS, why=ITERS_WHY)
         )
 
 

@@ -462,15 +462,19 @@ def _log_quietly(line: str) -> None:
 
 def _group_value(overrides) -> tuple[str, str] | None:
     """(group, value) of the last override that gives a group a value no option is named by
-    (null, a number), if any."""
+    (null, a number, a boolean), if any; a word such as ``none`` that names an option of the
+    group (``disturbance=none``) is that option."""
     found = None
     for o in overrides:
         key, sep, value = o.partition("=")
         key = key.lstrip("+~")
-        if sep and key in GROUPS and not re.fullmatch(r"[A-Za-z_][\w.-]*", value):
+        if not sep or key not in GROUPS:
+            continue
+        if not re.fullmatch(r"[A-Za-z_][\w.-]*", value):
             found = (key, value)
-        elif sep and key in GROUPS and value.lower() in ("null", "none", "true", "false"):
-            found = (key, value)
+        elif value.lower() in ("null", "none", "true", "false"):
+            if not files("flockgp.conf").joinpath(key, f"{value}.yaml").is_file():
+                found = (key, value)
     return found
 
 

@@ -51,6 +51,26 @@ def load_npz(path: Path) -> dict:
 
 
 # ------------------------------------------------------------------ successful runs
+@pytest.mark.parametrize(
+    ("override", "code", "disturbance"),
+    [("disturbance=none", 0, "none"), ("disturbance=null", 2, None), ("gp=true", 2, None),
+     ("kernel=3", 2, None)],
+)  # fmt: skip
+def test_a_group_option_named_like_a_null_is_that_option(tmp_path, override, code, disturbance):
+    """``disturbance=none`` is the group's option (no unknown force) and runs; a null, a
+    number or a word that names no option of the group is refused naming the group."""
+    proc, out = run_in(tmp_path, override, "sim.T=0.05", "figures=false", "compare=[]")
+    assert proc.returncode == code, proc.stderr
+    if code == 0:
+        metrics = json.loads((out / "metrics.json").read_text())
+        assert metrics["disturbance"] == disturbance
+    else:
+        group, value = override.split("=")
+        line = proc.stderr.strip()
+        assert line.startswith(f"flockgp: error: {group}='{value}': "), line
+        assert len(line.splitlines()) == 1 and not out.exists(), line
+
+
 @pytest.mark.slow
 def test_default_short_run(tmp_path):
     proc, out = run_in(tmp_path, "sim.T=0.5", fresh=True)  # the entry point, not a fork

@@ -1,8 +1,10 @@
 """A whole learning run of a large flock: 10,000 agents on a 3D Henneberg graph, each with its
 own sparse GPs (SGPR, M = 50 inducing points, 3 GPs per agent: 30,000 GPs), 1,000 RK4 steps
 at dt = 1e-3 (T = 1 s) with the default sampling (every 25 ms) and switches (every 50 ms).
-The sparse kinds refit their hyperparameters and inducing points at every switch, so the run
-is 20 fits of 30,000 GPs, in chunks of agents (``flockgp.gp.model.GPModel.chunks``).
+At M = 50 the sparse kinds refit their hyperparameters and inducing points when the data grew
+by 25% (``flockgp.gp.sparse.REFIT_GROWTH``), so the run's 20 switches are 10 fits of 30,000
+GPs, in chunks of agents (``flockgp.gp.model.GPModel.chunks``); the others rebuild the
+posterior at the last hyperparameters.
 Reported: the process's peak resident memory (target: under 4 GB) and the run's wall time, of
 which the fits.
 

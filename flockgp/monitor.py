@@ -14,6 +14,7 @@ import torch
 from torch import Tensor
 
 from flockgp.errors import Interrupted, NumericalError
+from flockgp.runtime import STOP
 
 __all__ = ["STOP_SIGNALS", "Monitor", "stop_on_interrupt"]
 
@@ -173,8 +174,10 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 def stop_on_interrupt(monitor: Monitor):
     """While the loop runs, a first SIGINT (Ctrl-C) or SIGTERM stops it after its step.
 
-    The run then ends with status "interrupted" and keeps what it recorded; a second signal
-    raises :class:`flockgp.errors.Interrupted` at once. Outside the main thread (where Python
+    The run then ends with status "interrupted" and keeps what it recorded; a hyperparameter
+    fit in progress ends at its next iteration (:data:`flockgp.runtime.STOP`), so a long fit
+    does not hold the stop back. A second signal raises :class:`flockgp.errors.Interrupted`
+    at once. Outside the main thread (where Python
     delivers no signal) this does nothing.
 
     Args:
@@ -192,10 +195,12 @@ def stop_on_interrupt(monitor: Monitor):
         if monitor.interrupted is not None:
             raise Interrupted(signum)
         monitor.interrupted = signum
+        STOP.set()  # a fit in progress ends at its next iteration
 
     old = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
     try:
         yield
     finally:
+        STOP.clear()
         for s, h in old.items():
             signal.signal(s, h)

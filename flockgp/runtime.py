@@ -4,6 +4,7 @@ says is :mod:`flockgp.cli.messages`)."""
 from __future__ import annotations
 
 import os
+import threading
 
 import torch
 
@@ -12,12 +13,18 @@ from flockgp.errors import ParameterError
 __all__ = [
     "AUTO_THREADS_MIN_STATES",
     "NUMBERS_PER_STATE",
+    "STOP",
     "apply_threads",
     "available_bytes",
     "check_batch",
     "check_recording",
     "resolve_threads",
 ]
+
+#: set while a run's loop is stopping after a SIGINT or SIGTERM
+#: (:func:`flockgp.monitor.stop_on_interrupt`): work within a step that may run long, a
+#: hyperparameter fit, ends at it, so that the loop stops within an iteration of the signal
+STOP = threading.Event()
 
 #: ``threads=auto`` takes every core from this many agent states (n x B) on, one thread
 #: below: OpenMP's threads only pay for themselves on large tensors (docs/performance.md,

@@ -20,6 +20,7 @@ from torch import Tensor
 from flockgp.errors import check_choice, check_count, check_positive
 from flockgp.gp.lbfgs import batched_lbfgs
 from flockgp.gp.linalg import jittered_cholesky, masked_gram
+from flockgp.runtime import STOP
 
 __all__ = [
     "MAX_ITERS",
@@ -162,7 +163,8 @@ def minimize(
     """Minimize ``loss()`` over ``params`` for ``iters`` iterations.
 
     Adam minimizes the sum of the problems' objectives, L-BFGS each one
-    (:class:`FitOptions`).
+    (:class:`FitOptions`). Either ends early, at the parameters reached, where the run is
+    stopping (:data:`flockgp.runtime.STOP`, set by a SIGINT or SIGTERM).
 
     Args:
         params: the parameters, each with ``batch_shape`` leading (for L-BFGS).
@@ -184,6 +186,8 @@ def minimize(
     """
     start = time.perf_counter()
     params = list(params)
+    if STOP.is_set():
+        return 0.0
     if options.optimizer is Optimizer.adam:
 
         def closure() -> Tensor:
@@ -194,6 +198,8 @@ def minimize(
 
         opt = torch.optim.Adam(params, lr=options.lr)
         for _ in range(iters):
+            if STOP.is_set():  # the run is stopping (a SIGINT or SIGTERM)
+                break
             opt.step(closure)
     else:
         batched_lbfgs(params, loss, tuple(batch_shape), options.lr, iters, subsets, positive, group)

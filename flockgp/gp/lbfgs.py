@@ -11,6 +11,8 @@ import torch
 from linear_operator.utils.errors import NanError, NotPSDError
 from torch import Tensor
 
+from flockgp.runtime import STOP
+
 __all__ = ["batched_lbfgs"]
 
 #: L-BFGS: curvature pairs kept per GP (scipy's L-BFGS-B default; torch's 100 would hold
@@ -236,7 +238,7 @@ def batched_lbfgs(
     hi, f_hi, d_hi = torch.full_like(t, math.inf), torch.full_like(t, math.inf), torch.zeros_like(t)
     tries = torch.zeros_like(evals)  # trial steps of the current line search
     try:
-        while bool(active.any()):
+        while bool(active.any()) and not STOP.is_set():  # STOP: the run is stopping
             # one round: every problem still running evaluates its own next trial step
             ft, gt = evaluate(torch.where(active.unsqueeze(1), x + t.unsqueeze(1) * d, x), active)
             evals += active

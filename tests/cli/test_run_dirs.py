@@ -131,24 +131,36 @@ def test_a_run_dir_the_file_system_refuses_is_one_line_and_exit_4(tmp_path):
     assert "File name too long" in proc.stderr and list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_a_signal_stops_the_run_keeps_its_records_and_exits_128_plus_it(tmp_path, sig):
-    """SIGINT (Ctrl-C) or SIGTERM (a scheduler's time limit) mid-loop: exit 130 or 143."""
+def _signalled(tmp_path, sig, args, settle: float, timeout: float):
+    """Run the CLI with ``args`` in tmp_path/run, send ``sig`` ``settle`` s after its start
+    line, and wait at most ``timeout`` s: (process, stderr, run dir, seconds to its end)."""
     run = tmp_path / "run"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "flockgp.run", "sim.T=60", "figures=false", "~bound"]
-        + [f"hydra.run.dir={run}", "compare=[nominal]"],
+        [sys.executable, "-m", "flockgp.run", "figures=false", "~bound", *args,
+         f"hydra.run.dir={run}"],
         cwd=tmp_path,
         stderr=subprocess.PIPE,
         text=True,
-    )
+    )  # fmt: skip
     log = run / "run.log"
     deadline = time.time() + 120
     while time.time() < deadline and not (log.exists() and "start:" in log.read_text()):
         time.sleep(0.2)
-    time.sleep(2.0)  # in the loop
+    time.sleep(settle)
+    sent = time.time()
     proc.send_signal(sig)
-    _, err = proc.communicate(timeout=120)
+    try:
+        _, err = proc.communicate(timeout=timeout)
+    finally:
+        proc.kill()  # where it did not stop: no process left behind
+    return proc, err, run, time.time() - sent
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_stops_the_run_keeps_its_records_and_exits_128_plus_it(tmp_path, sig):
+    """SIGINT (Ctrl-C) or SIGTERM (a scheduler's time limit) mid-loop: exit 130 or 143."""
+    args = ["sim.T=60", "compare=[nominal]"]
+    proc, err, run, _ = _signalled(tmp_path, sig, args, settle=2.0, timeout=120)  # in the loop
     name = signal.Signals(sig).name
     assert proc.returncode == 128 + sig, err
     last = err.strip().splitlines()[-1]
@@ -157,7 +169,21 @@ def test_a_signal_stops_the_run_keeps_its_records_and_exits_128_plus_it(tmp_path
     assert m["status"] == "interrupted" and 0 < m["stopped_at"] < 60
     assert m["error"] == f"a {name}"
     assert "compare" not in m  # the next variant never started
-    assert "interrupted at t=" in log.read_text()
+    assert "interrupted at t=" in (run / "run.log").read_text()
+    assert (run / "trajectory.npz").exists()
+
+
+def test_a_signal_during_a_long_fit_stops_the_run_within_seconds(tmp_path):
+    """SIGTERM while the first hyperparameter fit runs 100,000 Adam iterations (minutes): the
+    fit ends at its next iteration and the run stops after its step, as a scheduler's grace
+    period needs, keeping its records."""
+    args = ["sim.T=5", "threads=1", "compare=[]", "gp.fit.iters=100000"]
+    # the first switch is at t = 0.05 s: 3 s after the start line the run is in its fit
+    proc, err, run, took = _signalled(tmp_path, signal.SIGTERM, args, settle=3.0, timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert took < 30, "the fit held the stop back"
+    m = json.loads((run / "metrics.json").read_text())
+    assert m["status"] == "interrupted" and 0 < m["stopped_at"] < 0.2, m["stopped_at"]
     assert (run / "trajectory.npz").exists()
 
 

@@ -386,3 +386,37 @@ def test_the_objective_of_a_subset_is_those_gps_of_the_whole(kind, kernel, case,
         others = torch.ones(shape, dtype=torch.bool)
         others[where] = False
         assert bool((a[others] == 0).all()), p.shape
+
+
+@pytest.mark.parametrize("optimizer", ["adam", "lbfgs"])
+@pytest.mark.parametrize("stop_after", [0, 3])
+def test_a_fit_ends_at_the_iteration_after_a_stop(optimizer, stop_after):
+    """runtime.STOP (a run's SIGINT or SIGTERM) ends a fit at its next iteration, with the
+    parameters it reached: a quadratic that takes many iterations stops after the evaluation
+    that set it (Adam: after its steps; L-BFGS: at its last accepted point), and a fit that
+    starts stopped evaluates nothing and leaves its parameters as they were."""
+    from flockgp.gp.fit import minimize
+    from flockgp.runtime import STOP
+
+    x = torch.nn.Parameter(torch.full((4, 1), 10.0, dtype=torch.float64))
+    calls = []
+
+    def loss(index=None):
+        calls.append(1)
+        if len(calls) >= stop_after:
+            STOP.set()
+        v = x if index is None else x[index]
+        return (v - 3.0).square().sum(-1)
+
+    opts = FitOptions(optimizer=optimizer, iters=500, lr=0.01)
+    if stop_after == 0:
+        STOP.set()
+    try:
+        minimize([x], loss, opts, 500, batch_shape=(4,), subsets=optimizer == "lbfgs")
+    finally:
+        STOP.clear()
+    assert len(calls) == stop_after, calls
+    moved = not torch.equal(x.detach(), torch.full((4, 1), 10.0, dtype=torch.float64))
+    if optimizer == "adam" or stop_after == 0:
+        assert moved is (stop_after > 0)
+    assert bool((x.detach() > 9.0).all())  # far from the optimum at 3: the fit did not run on

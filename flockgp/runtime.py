@@ -16,8 +16,7 @@ __all__ = [
     "STOP",
     "apply_threads",
     "available_bytes",
-    "check_batch",
-    "check_recording",
+    "check_run_memory",
     "resolve_threads",
 ]
 
@@ -90,33 +89,16 @@ def available_bytes(device=None) -> int:
 NUMBERS_PER_STATE = 64
 
 
-def check_batch(sim, n: int) -> None:
-    """Refuse a batch whose states alone would not fit in memory, before anything is built.
+def check_run_memory(sim, n: int, variants: int) -> None:
+    """Refuse a run whose states and records together would not fit in memory.
 
-    A run of B scenarios of n agents holds at least :data:`NUMBERS_PER_STATE` numbers per agent
-    state while it steps; more than 80% of the device's memory (:func:`available_bytes`) is
-    refused. The records (:func:`check_recording`) and a learner's GP matrices
-    (:func:`flockgp.gp.learner.check_memory`) come on top.
-
-    Args:
-        sim: the run's :class:`flockgp.simulate.SimConfig` (batch, dtype, device).
-        n: the number of agents.
-
-    Raises:
-        ParameterError: ``batch``, where the states would not fit.
-    """
-    numbers = sim.batch * n * NUMBERS_PER_STATE
-    _refuse_beyond(
-        sim, numbers, "batch", f"{sim.batch} x {n} agents", "at least", "lower the batch"
-    )
-
-
-def check_recording(sim, n: int, variants: int) -> None:
-    """Refuse a recording that would not fit in memory.
-
-    A run holds 8 arrays of (records, B, n, d) per variant (q, v, u, f, f_pred, f_std and the
-    integrator's states), counted here at d = 3; more than 80% of the device's memory
-    (:func:`available_bytes`) is refused.
+    Called before anything is built. A run of B scenarios of n agents holds at least
+    :data:`NUMBERS_PER_STATE` numbers per agent state while it steps, and 8 arrays of
+    (records, B, n, d) per variant (q, v, u, f, f_pred, f_std and the integrator's states),
+    counted here at d = 3. Where their sum is more than 80% of the device's memory
+    (:func:`available_bytes`) the run is refused, naming ``record_every`` where two records
+    (the first and last state) would fit, else ``batch``. A learner's GP matrices come on top
+    (:func:`flockgp.gp.learner.check_memory`, as the learner is built).
 
     Args:
         sim: the run's :class:`flockgp.simulate.SimConfig` (steps, record_every, batch, dtype,
@@ -125,21 +107,22 @@ def check_recording(sim, n: int, variants: int) -> None:
         variants: the controller variants recorded in one process.
 
     Raises:
-        ParameterError: ``record_every``, where the records would not fit.
+        ParameterError: ``batch`` or ``record_every``, where the run would not fit.
     """
     from flockgp.integrate import record_count
 
     records = record_count(sim.steps, sim.record_every)
-    numbers = 8 * records * sim.batch * n * 3 * variants
-    what = f"{records} records of {sim.batch} x {n} agents"
-    _refuse_beyond(sim, numbers, "record_every", what, "about", "record less often")
+    size = torch.finfo(sim.torch_dtype).bits // 8
 
+    def need(records: int) -> int:  # bytes
+        return size * sim.batch * n * (NUMBERS_PER_STATE + 8 * records * 3 * variants)
 
-def _refuse_beyond(sim, numbers: int, param: str, what: str, how: str, fix: str) -> None:
-    """Raise ParameterError naming ``sim.<param>`` where ``numbers`` of the run's dtype would
-    take more than 80% of its device's memory; ``what`` needs ``how`` ("about") that much."""
-    need = numbers * (torch.finfo(sim.torch_dtype).bits // 8)
     have = available_bytes(sim.device)
-    if need > 0.8 * have:
-        why = f"{what} would need {how} {need / 2**30:.3g} GiB of {have / 2**30:.3g} GiB: {fix}"
+    if need(records) > 0.8 * have:
+        few = need(min(records, 2)) <= 0.8 * have  # the first and last state only: it fits
+        param, fix = ("record_every", "record less often") if few else ("batch", "lower the batch")
+        why = (
+            f"{records} records of {sim.batch} x {n} agents and their states would need at "
+            f"least {need(records) / 2**30:.3g} GiB of {have / 2**30:.3g} GiB: {fix}"
+        )
         raise ParameterError(param, getattr(sim, param), why)

@@ -245,8 +245,7 @@ def run_variants(cfg: DictConfig, progress: bool = False, out_dir=None) -> dict[
     others = compared(cfg)
     nodes = {None: cfg.controller, **{v: controller_node(cfg, v) for v in others}}
     with config_group("sim"):  # before any controller or GP allocates for the batch
-        runtime.check_batch(sim, graph.n)
-        runtime.check_recording(sim, graph.n, len(nodes))
+        runtime.check_run_memory(sim, graph.n, len(nodes))
     ctrls = {v: make_controller(cfg, node, sim, graph, dist) for v, node in nodes.items()}
     names = [c.name for c in ctrls.values()]
     for variant, ctrl in list(ctrls.items())[1:]:

@@ -159,18 +159,20 @@ def build(cfg: DictConfig):
     return sim, graph, dist
 
 
-def _presets() -> list[str]:
-    """The controller presets: those of the running app's search path (a ``--config-dir``'s
-    too), else the packaged ones."""
+def _options(group: str) -> list[str]:
+    """The options of a config group: those of the running app's search path (a
+    ``--config-dir``'s too), else the packaged ones."""
     from hydra.core.global_hydra import GlobalHydra
 
     if GlobalHydra.instance().is_initialized():
-        return sorted(GlobalHydra.instance().config_loader().get_group_options("controller"))
-    return sorted(
-        p.name[:-5]
-        for p in (files("flockgp.conf") / "controller").iterdir()
-        if p.name.endswith(".yaml")
-    )
+        return sorted(GlobalHydra.instance().config_loader().get_group_options(group))
+    folder = files("flockgp.conf") / group
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".yaml"))
+
+
+def _presets() -> list[str]:
+    """The controller presets (:func:`_options` of ``controller``)."""
+    return _options("controller")
 
 
 def controller_node(cfg: DictConfig, variant: str | None = None) -> DictConfig:
@@ -462,7 +464,7 @@ def _log_quietly(line: str) -> None:
 def _group_value(overrides) -> tuple[str, str] | None:
     """(group, value) of the last override that gives a group a value no option is named by
     (null, a number, a boolean), if any; a word such as ``none`` that names an option of the
-    group (``disturbance=none``) is that option."""
+    group in the search path (``disturbance=none``, or a ``--config-dir``'s) is that option."""
     found = None
     for o in overrides:
         key, sep, value = o.partition("=")
@@ -471,9 +473,8 @@ def _group_value(overrides) -> tuple[str, str] | None:
             continue
         if not re.fullmatch(r"[A-Za-z_][\w.-]*", value):
             found = (key, value)
-        elif value.lower() in ("null", "none", "true", "false"):
-            if not files("flockgp.conf").joinpath(key, f"{value}.yaml").is_file():
-                found = (key, value)
+        elif value.lower() in ("null", "none", "true", "false") and value not in _options(key):
+            found = (key, value)
     return found
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import _forkcli as forkcli
 import numpy as np
 import pytest
-from _helpers import graph_values
+from _helpers import CONF, graph_values
 from _reference import disagreement_np, shape_error_np
 from scipy.spatial.distance import pdist
 
@@ -51,6 +51,20 @@ def load_npz(path: Path) -> dict:
 
 
 # ------------------------------------------------------------------ successful runs
+def test_a_config_dir_option_named_none_is_that_option(tmp_path):
+    """An option that a ``--config-dir`` adds under a null-like name (kernel/none.yaml) is
+    that option, as Hydra composes it: the run's kernel is that file's."""
+    conf = tmp_path / "myconf" / "kernel"
+    conf.mkdir(parents=True)
+    text = (CONF / "kernel" / "matern.yaml").read_text()
+    (conf / "none.yaml").write_text(text)
+    proc, out = run_in(tmp_path, "--config-dir", str(tmp_path / "myconf"), "kernel=none",
+                       "sim.T=0.05", "figures=false", "compare=[]")  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    resolved = (out / ".hydra" / "config.yaml").read_text()
+    assert "flockgp.gp.kernels.matern" in resolved and "nu: 2.5" in resolved, resolved
+
+
 @pytest.mark.parametrize(
     ("override", "code", "disturbance"),
     [("disturbance=none", 0, "none"), ("disturbance=null", 2, None), ("gp=true", 2, None),

@@ -20,7 +20,7 @@ from torch import Tensor
 from flockgp.errors import ParameterError
 from flockgp.files import atomic_write
 from flockgp.gp.features import Inputs
-from flockgp.gp.fit import FitOptions
+from flockgp.gp.fit import MAX_ITERS, FitOptions
 from flockgp.gp.model import GPModel, ModelKind
 
 __all__ = ["FORMAT", "kernel_factory", "kernel_spec", "load_model", "save_model"]
@@ -194,7 +194,7 @@ def load_model(path, dtype: torch.dtype = torch.float64, device=None) -> GPModel
             inputs=Inputs(data["inputs"]),
             noise_std=float(data["noise_std"]),
             jitter=float(data["jitter"]),
-            fit=FitOptions(**data["fit"]),
+            fit=_fit_options(data["fit"]),
             seed=int(data["seed"]),
         )
         if data.get("inducing") is not None:
@@ -218,3 +218,14 @@ def load_model(path, dtype: torch.dtype = torch.float64, device=None) -> GPModel
                 f"its saved predictions (relative gap {max(gap, gap_std):.2e})",
             )
     return model.to(dtype=dtype, device=device or "cpu")
+
+
+def _fit_options(saved: dict) -> FitOptions:
+    """The saved model's fit options; iteration counts beyond :data:`flockgp.gp.fit.MAX_ITERS`
+    (a file written before that bound) are read as the bound: a loaded model is a prior, which
+    never fits, and a learner that fits takes its own options."""
+    saved = dict(saved)
+    for key in ("iters", "warm_iters"):
+        if isinstance(saved.get(key), int) and saved[key] > MAX_ITERS:
+            saved[key] = MAX_ITERS
+    return FitOptions(**saved)

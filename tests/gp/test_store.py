@@ -101,6 +101,27 @@ def test_bad_files_are_refused_naming_the_path(tmp_path):
     assert info.value.param == "path"
 
 
+@pytest.mark.parametrize("iters,warm", [(150_000, None), (100, 2**40)])
+def test_a_model_saved_before_the_iteration_bound_loads(iters, warm, tmp_path):
+    """A file whose fit options exceed MAX_ITERS (written before the bound) loads, with its
+    predictions, and reads the counts as the bound."""
+    from flockgp.gp.fit import MAX_ITERS
+
+    learner = _learned("exact", n=1, batch=1)
+    path = save_model(learner.model, tmp_path / "m.pt")
+    data = torch.load(path, weights_only=True)
+    data["fit"]["iters"], data["fit"]["warm_iters"] = iters, warm
+    torch.save(data, tmp_path / "old.pt")
+    loaded = load_model(tmp_path / "old.pt")
+    assert loaded.fit_options.iters == min(iters, MAX_ITERS)
+    assert loaded.fit_options.warm_iters == (
+        loaded.fit_options.iters if warm is None else MAX_ITERS
+    )
+    p = torch.rand(1, 1, 4, 2, generator=torch.Generator().manual_seed(2), dtype=DT)
+    torch.testing.assert_close(loaded.posterior(p).mean, learner.model.posterior(p).mean,
+                               rtol=0, atol=0)  # fmt: skip
+
+
 @pytest.mark.parametrize("batch", [1, 2, 5])
 def test_a_saved_model_as_the_prior_of_another_run(batch, tmp_path):
     """f_hat of the new run is the saved posterior mean; member b takes the model's member

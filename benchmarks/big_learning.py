@@ -10,7 +10,7 @@ which the fits.
 
 The run is in its own process, so that its memory peak is its own.
 
-    python -m benchmarks.big_learning [--size quick|full]    (full: about 30 minutes here)
+    python -m benchmarks.big_learning [--size quick|full]    (full: about 8 minutes here)
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import time
 from benchmarks.common import Row, peak_rss_mib, pick, spawn
 
 TARGET_MIB = 4096
+TARGET_S = 500  # the whole 10,000-agent, 1,000-step run
 
 
 def run_once(n: int, steps: int, model: str) -> dict:
@@ -50,7 +51,9 @@ def run(size: str) -> list[Row]:
     return [
         Row("big_learning", f"{case}: peak memory", "MiB", p["peak_mib"], False,
             target=f"< {TARGET_MIB} MiB peak", met=p["peak_mib"] < TARGET_MIB, extra=p),
-        Row("big_learning", f"{case}: wall time", "s", p["wall_s"], False, notes=notes),
+        Row("big_learning", f"{case}: wall time", "s", p["wall_s"], False, notes=notes,
+            target=f"< {TARGET_S} s" if n == 10_000 and steps == 1000 else None,
+            met=p["wall_s"] < TARGET_S if n == 10_000 and steps == 1000 else None),
     ]  # fmt: skip
 
 

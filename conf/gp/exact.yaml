@@ -22,8 +22,8 @@ schedule:            # when the learner samples, switches and refits (Assumption
 fit:                 # the hyperparameter fits
   _target_: flockgp.gp.fit.FitOptions
   optimizer: adam    # adam | lbfgs
-  iters: 100         # optimizer iterations of the first fit
+  iters: 100         # optimizer iterations of the first fit (at most 100000)
   lr: 0.05
-  warm_iters: 20     # iterations of later fits, warm-started from the last hyperparameters
+  warm_iters: 20     # iterations of later fits, warm-started from the last hyperparameters (<= 100000)
   members: null      # K (exact GP): fit batch members 0..K-1 only, member b takes member b mod K's
                      # hyperparameters (a fit's cost stops growing with sim.batch); null: each its own

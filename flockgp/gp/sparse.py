@@ -59,7 +59,8 @@ __all__ = [
 #: (docs/results.md) keeps every number within its seed spread there at M = 50 and 100, and
 #: loses the flock on some seeds at M = 10, which therefore refits at every switch.
 REFIT_GROWTH = 1.25
-#: the fewest inducing points that refit at :data:`REFIT_GROWTH`, not at every switch
+#: the fewest inducing points that refit at :data:`REFIT_GROWTH`, not at every switch: the
+#: configured M (``gp.model.inducing``), whatever the budget
 REFIT_GROWTH_FROM = 50
 
 

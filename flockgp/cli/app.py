@@ -36,7 +36,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.errors import HydraException, InstantiationException, MissingConfigException
 from hydra.types import RunMode
 from hydra.utils import instantiate
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import (
     ConfigAttributeError,
     ConfigKeyError,
@@ -385,6 +385,9 @@ def _app(cfg: DictConfig) -> float:
             if group is not None:  # e.g. gp=[] (no option): refused before anything runs
                 why = "choose one option of the group (python -m flockgp.run --help lists them)"
                 raise ConfigError(group[0], group[1], why)
+            dropped = _dropped(hc.overrides.task)
+            if dropped is not None:  # `~disturbance`: OmegaConf's message names no override
+                raise ConfigError(dropped, None, DROP_WHY)
             config = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
             sweep_dir = Path(str(hc.sweep.dir)) if multirun else None
             stored = sweep.start_job(out, cfg, config, list(hc.overrides.task), sweep_dir)
@@ -478,6 +481,24 @@ def _group_value(overrides) -> tuple[str, str] | None:
     return found
 
 
+#: the config groups a run cannot do without (no default in :class:`configs.RunConf`):
+#: ``~<group>`` is refused for these, and dropping is not offered for them
+REQUIRED_GROUPS = frozenset(
+    f.name for f in dataclasses.fields(configs.RunConf) if f.name in GROUPS and f.default == MISSING
+)
+DROP_WHY = "a run needs one: name one of its options (python -m flockgp.run --help lists them)"
+
+
+def _dropped(overrides) -> str | None:
+    """The last group of :data:`REQUIRED_GROUPS` that an override drops (``~disturbance``)."""
+    found = None
+    for o in overrides:
+        key = o.partition("=")[0]
+        if key.startswith("~") and key[1:] in REQUIRED_GROUPS:
+            found = key[1:]
+    return found
+
+
 def _in_composition(exc: BaseException) -> bool:
     """Whether ``exc`` was raised while Hydra composed a config (a run's or a sweep job's)."""
     tb = exc.__traceback__
@@ -501,6 +522,9 @@ def composition_error(exc: BaseException, overrides=()) -> tuple[str, int]:
     """
     if isinstance(exc, MissingConfigException):
         return str(exc).strip(), 1
+    dropped = _dropped(overrides)
+    if dropped is not None:  # `~graph`: Hydra's message is about what needed it
+        return str(ConfigError(dropped, None, DROP_WHY)), 2
     head = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
     cause = exc.__cause__
     while cause is not None and not isinstance(cause, OmegaConfBaseException):
@@ -509,7 +533,8 @@ def composition_error(exc: BaseException, overrides=()) -> tuple[str, int]:
         bad = _group_value(overrides)
         if bad is not None and head.startswith("Config group override"):
             # `bound=null`, `sim=3`: Hydra's message names no group
-            return f"{bad[0]}={bad[1]!r}: {head} (name an option; ~{bad[0]} drops it)", 2
+            drop = "" if bad[0] in REQUIRED_GROUPS else f"; ~{bad[0]} drops it"
+            return f"{bad[0]}={bad[1]!r}: {head} (name an option{drop})", 2
         if bad is not None and not isinstance(exc, HydraException):  # `gp=[1,2]`: a crash
             return f"{bad[0]}={bad[1]!r}: name one option of the group", 2
         return head, 2

@@ -51,6 +51,30 @@ def load_npz(path: Path) -> dict:
 
 
 # ------------------------------------------------------------------ successful runs
+@pytest.mark.parametrize(
+    ("override", "line"),
+    [("~disturbance", "disturbance=None: a run needs one"),
+     ("~graph", "graph=None: a run needs one"), ("~gp", "gp=None: a run needs one"),
+     ("~bound", None),
+     ("disturbance=null", "disturbance='null': Config group override must be a string or a list. "
+      "Got NoneType (name an option)"),
+     ("bound=null", "bound='null': Config group override must be a string or a list. Got "
+      "NoneType (name an option; ~bound drops it)")],
+)  # fmt: skip
+def test_a_group_a_run_needs_is_not_dropped(tmp_path, override, line):
+    """``~<group>`` of a group every run needs is refused in one line naming it; ``~bound``
+    (an optional part) runs; a null given to a group offers ``~<group>`` only where dropping
+    it runs."""
+    proc, out = run_in(tmp_path, override, "sim.T=0.05", "figures=false", "compare=[]")
+    if line is None:
+        assert proc.returncode == 0, proc.stderr
+        return
+    err = proc.stderr.strip()
+    assert proc.returncode == 2 and len(err.splitlines()) == 1, err
+    assert err.startswith(f"flockgp: error: {line}"), err
+    assert not out.exists()
+
+
 def test_a_config_dir_option_named_none_is_that_option(tmp_path):
     """An option that a ``--config-dir`` adds under a null-like name (kernel/none.yaml) is
     that option, as Hydra composes it: the run's kernel is that file's."""

@@ -63,6 +63,7 @@ from flockgp.errors import (
     check_positive,
     check_seed,
 )
+from flockgp.gp.fit import ITERS_WHY, MAX_ITERS
 from flockgp.gp.learner import BUDGET_WHY
 from flockgp.metrics import summary
 from flockgp.simulate import SimConfig, simulate
@@ -238,6 +239,9 @@ def run_variants(cfg: DictConfig, progress: bool = False, out_dir=None) -> dict[
         check_seed("seed", cfg.seed)
         if cfg.get("gp") is not None:  # checked where no controller uses it, too
             check_count("gp.budget", cfg.gp.budget, 2, BUDGET_WHY)
+            for key in ("iters", "warm_iters"):
+                if cfg.gp.fit.get(key) is not None:
+                    check_count(f"gp.fit.{key}", cfg.gp.fit[key], most=MAX_ITERS, why=ITERS_WHY)
     torch.manual_seed(int(cfg.seed))
     sim, graph, dist = build(cfg)
     bound = _build(cfg.bound, "bound") if cfg.get("bound") is not None else None  # bound=null

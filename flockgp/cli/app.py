@@ -478,7 +478,10 @@ def _group_value(overrides) -> tuple[str, str] | None:
         key = key.lstrip("+~")
         if not sep or key not in GROUPS:
             continue
-        if not re.fullmatch(r"[A-Za-z_][\w.-]*", value):
+        name = value
+        if len(value) >= 2 and value[0] == value[-1] and value[0] in "'\"":
+            name = value[1:-1]  # a quoted option name is the name, as Hydra reads it
+        if not re.fullmatch(r"[A-Za-z_][\w.-]*", name):
             found = (key, value)
         elif value.lower() in ("null", "none", "true", "false") and value not in _options(key):
             found = (key, value)

@@ -91,12 +91,14 @@ def test_a_config_dir_option_named_none_is_that_option(tmp_path):
 
 @pytest.mark.parametrize(
     ("override", "code", "disturbance"),
-    [("disturbance=none", 0, "none"), ("disturbance=null", 2, None), ("gp=true", 2, None),
+    [("disturbance=none", 0, "none"), ("disturbance='tetra'", 0, "tetra"),
+     ('disturbance="none"', 0, "none"), ("disturbance=null", 2, None), ("gp=true", 2, None),
      ("kernel=3", 2, None)],
 )  # fmt: skip
 def test_a_group_option_named_like_a_null_is_that_option(tmp_path, override, code, disturbance):
-    """``disturbance=none`` is the group's option (no unknown force) and runs; a null, a
-    number or a word that names no option of the group is refused naming the group."""
+    """``disturbance=none`` is the group's option (no unknown force) and runs, quoted or not,
+    as a quoted option name does; a null, a number or a word that names no option of the group
+    is refused naming the group."""
     proc, out = run_in(tmp_path, override, "sim.T=0.05", "figures=false", "compare=[]")
     assert proc.returncode == code, proc.stderr
     if code == 0:

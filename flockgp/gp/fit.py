@@ -33,8 +33,8 @@ __all__ = [
     "positive_flags",
 ]
 
-#: the most iterations a fit takes: at about a millisecond an iteration for a small flock, a
-#: fit of more runs for minutes at every refit, which no setting of the paper's needs
+#: the most iterations a fit takes: beyond it even a small flock's fit runs for minutes at
+#: every refit, which no setting of the paper's needs (a larger value is refused, not run)
 MAX_ITERS = 100_000
 ITERS_WHY = "iterations of one fit"
 

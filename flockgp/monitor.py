@@ -201,6 +201,6 @@ def stop_on_interrupt(monitor: Monitor):
     try:
         yield
     finally:
-        STOP.clear()
         for s, h in old.items():
             signal.signal(s, h)
+        STOP.clear()  # after the handlers: a signal in between cannot set it for later runs

@@ -89,13 +89,13 @@ def available_bytes(device=None) -> int:
 NUMBERS_PER_STATE = 64
 
 
-def check_run_memory(sim, n: int, variants: int) -> None:
+def check_run_memory(sim, n: int, dim: int, variants: int) -> None:
     """Refuse a run whose states and records together would not fit in memory.
 
     Called before anything is built. A run of B scenarios of n agents holds at least
     :data:`NUMBERS_PER_STATE` numbers per agent state while it steps, and 8 arrays of
-    (records, B, n, d) per variant (q, v, u, f, f_pred, f_std and the integrator's states),
-    counted here at d = 3. Where their sum is more than 80% of the device's memory
+    (records, B, n, d) per variant (q, v, u, f, f_pred, f_std and the integrator's states).
+    Where their sum is more than 80% of the device's memory
     (:func:`available_bytes`) the run is refused, naming ``record_every`` where two records
     (the first and last state) would fit, else ``batch``. A learner's GP matrices come on top
     (:func:`flockgp.gp.learner.check_memory`, as the learner is built).
@@ -104,6 +104,7 @@ def check_run_memory(sim, n: int, variants: int) -> None:
         sim: the run's :class:`flockgp.simulate.SimConfig` (steps, record_every, batch, dtype,
             device).
         n: the number of agents.
+        dim: d, the space dimension.
         variants: the controller variants recorded in one process.
 
     Raises:
@@ -115,14 +116,16 @@ def check_run_memory(sim, n: int, variants: int) -> None:
     size = torch.finfo(sim.torch_dtype).bits // 8
 
     def need(records: int) -> int:  # bytes
-        return size * sim.batch * n * (NUMBERS_PER_STATE + 8 * records * 3 * variants)
+        return size * sim.batch * n * (NUMBERS_PER_STATE + 8 * records * dim * variants)
 
     have = available_bytes(sim.device)
     if need(records) > 0.8 * have:
         few = need(min(records, 2)) <= 0.8 * have  # the first and last state only: it fits
         param, fix = ("record_every", "record less often") if few else ("batch", "lower the batch")
+        runs = f"{variants} variants" if variants > 1 else "1 variant"
+        fix += " or compare fewer variants" if variants > 1 else ""
         why = (
-            f"{records} records of {sim.batch} x {n} agents and their states would need at "
-            f"least {need(records) / 2**30:.3g} GiB of {have / 2**30:.3g} GiB: {fix}"
+            f"{records} records of {runs} of {sim.batch} x {n} agents and their states would "
+            f"need at least {need(records) / 2**30:.3g} GiB of {have / 2**30:.3g} GiB: {fix}"
         )
         raise ParameterError(param, getattr(sim, param), why)

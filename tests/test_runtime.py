@@ -34,10 +34,10 @@ def test_a_run_is_refused_where_its_states_and_records_together_exceed_memory(
     need = 8 * (states + records)
     assert (need > 0.8 * 24 * GIB) is (refused is not None)
     if refused is None:
-        runtime.check_run_memory(sim, 4, variants)
+        runtime.check_run_memory(sim, 4, 3, variants)
         return
     with pytest.raises(ParameterError) as info:
-        runtime.check_run_memory(sim, 4, variants)
+        runtime.check_run_memory(sim, 4, 3, variants)
     assert info.value.param == refused
     assert f"{need / GIB:.3g} GiB of 24 GiB" in str(info.value)
     assert max(states, records) * 8 < 0.8 * 24 * GIB  # neither share alone is refused
@@ -50,6 +50,28 @@ def test_the_memory_check_counts_the_dtype(monkeypatch, dtype, refused):
     sim = SimConfig(T=0.003, dt=1e-3, batch=5_000_000, record_every=3, dtype=dtype)
     if refused:
         with pytest.raises(ParameterError):
-            runtime.check_run_memory(sim, 4, 1)
+            runtime.check_run_memory(sim, 4, 3, 1)
     else:
-        runtime.check_run_memory(sim, 4, 1)
+        runtime.check_run_memory(sim, 4, 3, 1)
+
+
+@pytest.mark.parametrize(("dim", "variants", "refused"), [(3, 1, True), (2, 1, False),
+                                                         (2, 3, True)])  # fmt: skip
+def test_the_records_are_counted_in_the_space_dimension_and_per_variant(
+    monkeypatch, dim, variants, refused
+):
+    """8 arrays of (R, B, n, d) per variant: 4 records of 5e6 x 4 agents are 14.3 GiB at d = 3
+    and 9.5 at d = 2, beside 9.5 GiB of states; 3 variants in 2D are 28.6. The message names
+    the variants and offers fewer where there are several."""
+    monkeypatch.setattr(runtime, "available_bytes", lambda device=None: 24 * GIB)
+    sim = SimConfig(T=0.003, dt=1e-3, batch=5_000_000, record_every=1)
+    want = 8 * 5_000_000 * 4 * (64 + 8 * 4 * dim * variants)
+    assert (want > 0.8 * 24 * GIB) is refused
+    if not refused:
+        runtime.check_run_memory(sim, 4, dim, variants)
+        return
+    with pytest.raises(ParameterError) as info:
+        runtime.check_run_memory(sim, 4, dim, variants)
+    text = str(info.value)
+    assert f"{want / GIB:.3g} GiB" in text and f"{variants} variant" in text
+    assert ("compare fewer variants" in text) is (variants > 1)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import math
+import signal
 
 import numpy as np
 import pytest
@@ -565,3 +566,21 @@ def test_a_learner_with_an_earlier_runs_data_is_refused():
     with pytest.raises(ParameterError, match="earlier run") as info:
         simulate(fw, ctrl, dist, T=0.1, progress=False)
     assert info.value.param == "controller"
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_in_the_loop_sets_stop_and_the_loop_leaves_it_clear(sig):
+    """stop_on_interrupt: a first signal marks the monitor and sets runtime.STOP (a fit in
+    progress ends there); on leaving, the earlier handlers are back and STOP is clear, so a
+    later run in the process fits as usual."""
+    from types import SimpleNamespace
+
+    from flockgp.monitor import stop_on_interrupt
+    from flockgp.runtime import STOP
+
+    before = signal.getsignal(sig)
+    monitor = SimpleNamespace(interrupted=None)
+    with stop_on_interrupt(monitor):
+        signal.raise_signal(sig)
+        assert monitor.interrupted == sig and STOP.is_set()
+    assert not STOP.is_set() and signal.getsignal(sig) is before

@@ -251,7 +251,7 @@ def run_variants(cfg: DictConfig, progress: bool = False, out_dir=None) -> dict[
     others = compared(cfg)
     nodes = {None: cfg.controller, **{v: controller_node(cfg, v) for v in others}}
     with config_group("sim"):  # before any controller or GP allocates for the batch
-        runtime.check_run_memory(sim, graph.n, len(nodes))
+        runtime.check_run_memory(sim, graph.n, graph.dim, len(nodes))
     ctrls = {v: make_controller(cfg, node, sim, graph, dist) for v, node in nodes.items()}
     names = [c.name for c in ctrls.values()]
     for variant, ctrl in list(ctrls.items())[1:]:
@@ -475,7 +475,9 @@ def _group_value(overrides) -> tuple[str, str] | None:
     found = None
     for o in overrides:
         key, sep, value = o.partition("=")
-        key = key.lstrip("+~")
+        if key.startswith("~"):  # a deletion (a sweep writes `~bound` as `~bound=null`)
+            continue
+        key = key.lstrip("+")
         if not sep or key not in GROUPS:
             continue
         name = value
@@ -488,21 +490,28 @@ def _group_value(overrides) -> tuple[str, str] | None:
     return found
 
 
-#: the config groups a run cannot do without (no default in :class:`configs.RunConf`):
+#: the config groups a run cannot do without (no default in :class:`configs.RunConf`, or in
+#: :class:`configs.LearnerConf` for the learner's parts):
 #: ``~<group>`` is refused for these, and dropping is not offered for them
 REQUIRED_GROUPS = frozenset(
-    f.name for f in dataclasses.fields(configs.RunConf) if f.name in GROUPS and f.default == MISSING
+    prefix + f.name
+    for prefix, schema in (("", configs.RunConf), ("gp/", configs.LearnerConf))
+    for f in dataclasses.fields(schema)
+    if prefix + f.name in GROUPS and f.default == MISSING
 )
 DROP_WHY = "a run needs one: name one of its options (python -m flockgp.run --help lists them)"
 
 
-def _dropped(overrides) -> str | None:
-    """The last group of :data:`REQUIRED_GROUPS` that an override drops (``~disturbance``)."""
+def _dropped(overrides, any_option: bool = True) -> str | None:
+    """The last group of :data:`REQUIRED_GROUPS` that an override drops: ``~disturbance``
+    (``~disturbance=null`` as a sweep writes it), or with ``any_option`` also
+    ``~disturbance=<option>``, which drops the group where that option is the chosen one."""
     found = None
     for o in overrides:
-        key = o.partition("=")[0]
+        key, sep, value = o.partition("=")
         if key.startswith("~") and key[1:] in REQUIRED_GROUPS:
-            found = key[1:]
+            if any_option or not sep or value == "null":
+                found = key[1:]
     return found
 
 
@@ -529,8 +538,8 @@ def composition_error(exc: BaseException, overrides=()) -> tuple[str, int]:
     """
     if isinstance(exc, MissingConfigException):
         return str(exc).strip(), 1
-    dropped = _dropped(overrides)
-    if dropped is not None:  # `~graph`: Hydra's message is about what needed it
+    dropped = _dropped(overrides, any_option=False)  # `~graph=six` that matches no choice:
+    if dropped is not None:  # Hydra's own message; `~graph`: Hydra's is about what needed it
         return str(ConfigError(dropped, None, DROP_WHY)), 2
     head = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
     cause = exc.__cause__

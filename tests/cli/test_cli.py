@@ -55,7 +55,10 @@ def load_npz(path: Path) -> dict:
     ("override", "line"),
     [("~disturbance", "disturbance=None: a run needs one"),
      ("~graph", "graph=None: a run needs one"), ("~gp", "gp=None: a run needs one"),
-     ("~bound", None),
+     ("~gp/model", "gp/model=None: a run needs one"), ("~bound", None), ("~bound=null", None),
+     ("~disturbance=six", "Could not delete 'disturbance=six'. No match in the defaults list"),
+     ("gp/model=null", "gp/model='null': Config group override must be a string or a list. "
+      "Got NoneType (name an option)"),
      ("disturbance=null", "disturbance='null': Config group override must be a string or a list. "
       "Got NoneType (name an option)"),
      ("bound=null", "bound='null': Config group override must be a string or a list. Got "
@@ -73,6 +76,21 @@ def test_a_group_a_run_needs_is_not_dropped(tmp_path, override, line):
     assert proc.returncode == 2 and len(err.splitlines()) == 1, err
     assert err.startswith(f"flockgp: error: {line}"), err
     assert not out.exists()
+
+
+@pytest.mark.parametrize(("dropped", "ok"), [("~bound", True), ("~disturbance", False)])
+def test_a_sweep_drops_an_optional_group_from_every_job(tmp_path, dropped, ok):
+    """In a sweep (whose jobs' overrides read ``~bound=null``) ``~bound`` runs every job, and
+    ``~disturbance`` makes each job invalid with the one-line refusal, the sweep going on."""
+    out = tmp_path / "sweep"
+    proc = cli(tmp_path, "-m", "seed=0,1", dropped, "sim.T=0.05", "figures=false",
+               "compare=[]", f"hydra.sweep.dir={out}")  # fmt: skip
+    summary = proc.stderr.strip().splitlines()[-1]
+    if ok:
+        assert proc.returncode == 0 and summary.endswith(": 2 ok"), proc.stderr
+    else:
+        assert proc.returncode == 2 and "2 invalid" in summary, proc.stderr
+        assert proc.stderr.count("disturbance=None: a run needs one") == 2, proc.stderr
 
 
 def test_a_config_dir_option_named_none_is_that_option(tmp_path):

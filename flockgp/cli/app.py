@@ -347,7 +347,18 @@ def run(overrides: list[str] | tuple[str, ...] = (), out_dir: str | Path | None 
     one of the root logger's that writes to the terminal).
 
     Returns the metrics; artifacts are written to ``out_dir`` when given.
+
+    Raises:
+        ConfigError: bad input, naming its key, as the CLI's one-line errors do (among them a
+            group given no option, ``gp=null``, or a group every run needs dropped,
+            ``~disturbance``).
     """
+    group = _group_value(overrides)
+    if group is not None:
+        raise ConfigError(group[0], group[1], GROUP_WHY)
+    dropped = _dropped(overrides)
+    if dropped is not None:
+        raise ConfigError(dropped, None, DROP_WHY)
     with _speaking():
         return run_config(compose(overrides), out_dir)
 
@@ -387,8 +398,7 @@ def _app(cfg: DictConfig) -> float:
         with config_group(None):  # resume=true: a finished job of this config returns
             group = _group_value(hc.overrides.task)
             if group is not None:  # e.g. gp=[] (no option): refused before anything runs
-                why = "choose one option of the group (python -m flockgp.run --help lists them)"
-                raise ConfigError(group[0], group[1], why)
+                raise ConfigError(group[0], group[1], GROUP_WHY)
             dropped = _dropped(hc.overrides.task)
             if dropped is not None:  # `~disturbance`: OmegaConf's message names no override
                 raise ConfigError(dropped, None, DROP_WHY)
@@ -500,6 +510,7 @@ REQUIRED_GROUPS = frozenset(
     if prefix + f.name in GROUPS and f.default == MISSING
 )
 DROP_WHY = "a run needs one: name one of its options (python -m flockgp.run --help lists them)"
+GROUP_WHY = "choose one option of the group (python -m flockgp.run --help lists them)"
 
 
 def _dropped(overrides, any_option: bool = True) -> str | None:

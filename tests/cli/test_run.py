@@ -207,6 +207,22 @@ def test_an_unknown_key_shows_its_value():
 
 
 @pytest.mark.parametrize(
+    ("overrides", "line"),
+    [(["~disturbance"], "disturbance=None: a run needs one"),
+     (["~gp/data"], "gp/data=None: a run needs one"),
+     (["gp=true"], "gp='true': choose one option of the group")],
+)  # fmt: skip
+def test_the_python_run_refuses_a_group_without_an_option_as_the_cli(overrides, line):
+    """flockgp.run.run: a group dropped that every run needs, or given no option name, is a
+    ConfigError naming the group, before anything is composed or run."""
+    from flockgp.run import run
+
+    with pytest.raises(ConfigError) as info:
+        run([*overrides, "sim.T=0.05", "figures=false"])
+    assert str(info.value).startswith(line), str(info.value)
+
+
+@pytest.mark.parametrize(
     "threads,states,want",
     [("auto", 4, 1), ("auto", 65535, 1), ("auto", 65536, "cores"), (3, 4, 3), (1, 10**6, 1)],
 )

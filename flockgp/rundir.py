@@ -220,11 +220,14 @@ class Claim:
     Attributes:
         metrics: the stored run's metrics.json content where it is not run again; None: it
             runs.
-        moved: where the stored artifacts of another identity went (a sweep's job), or None.
+        moved: where the stored artifacts went (of another identity, a sweep's job; or of
+            this identity's unfinished run, resumed), or None.
+        unfinished: the artifacts moved were this config's own unfinished run's (resumed).
     """
 
     metrics: dict | None = None
     moved: Path | None = None
+    unfinished: bool = False
 
 
 def _move_aside(out: Path, names: list[str], stale_root: Path) -> Path:
@@ -278,7 +281,7 @@ def claim(
     ident = identity(config)
     found = earlier_artifacts(out)
     record = read_record(out)
-    moved = None
+    moved, same = None, False
     if found:
         same = record is not None and record["identity"] == ident
         metrics = _finished(out) if same else None
@@ -303,7 +306,7 @@ def claim(
             raise RunDirError(key, str(out), f"resume=true: the stored run {why}")
         moved = _move_aside(out, found, Path(stale_root) if stale_root else out / STALE)
     _write_record(out, ident, config, overrides, sweep, None)
-    return Claim(moved=moved)
+    return Claim(moved=moved, unfinished=same)
 
 
 def mark_job(out, overrides, sweep: str | None) -> None:

@@ -121,6 +121,7 @@ def test_an_unfinished_run_of_the_same_config_runs_again(tmp_path, metrics):
         (tmp_path / "metrics.json").write_text(metrics)
     got = rundir.claim(tmp_path, CONFIG, [], resume=True, key="k")
     assert got.metrics is None and got.moved.parent == tmp_path / rundir.STALE
+    assert got.unfinished  # this config's own run: said as a resume, not as another config's
     assert (got.moved / "trajectory.npz").read_bytes() == b"x"  # moved aside, never deleted
     assert rundir.earlier_artifacts(tmp_path) == [rundir.RECORD]  # the new record only
 
@@ -135,6 +136,7 @@ def test_a_sweeps_job_of_another_config_is_moved_aside(tmp_path, resume):
         job, new, ["gp.budget=20"], resume=resume, key="k", sweep="new", stale_root=stale
     )
     assert got.metrics is None and got.moved.parent == stale and got.moved.name.startswith("3-")
+    assert not got.unfinished
     assert json.loads((got.moved / "metrics.json").read_text())["x"] == 1.5
     assert rundir.read_record(got.moved)["overrides"] == ["gp.budget=30"]
     assert rundir.read_record(job)["sweep"] == "new" and not (job / "metrics.json").exists()

@@ -302,7 +302,9 @@ def start_job(
         sweep=report.sweep_id(sweep_dir) if multirun else None,
         stale_root=Path(sweep_dir) / rundir.STALE if multirun else None,
     )
-    if claimed.moved is not None:
+    if claimed.moved is not None and claimed.unfinished:
+        log.info(f"resume: {out} held an unfinished run of this config: moved to {claimed.moved}")
+    elif claimed.moved is not None:
         log.warning(f"{out} held a job of another config: moved to {claimed.moved}")
     if claimed.metrics is not None:
         metrics = claimed.metrics

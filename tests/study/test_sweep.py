@@ -299,7 +299,12 @@ def test_a_resumed_sweep_runs_only_the_missing_job(tmp_path):
     second = _sweep(tmp_path, out, "resume=true")
     started = [ln for ln in second if ln.startswith("flockgp: start:")]
     assert len(started) == 1 and started[0].endswith(f"artifacts in {out / '1'}")
-    assert sum(ln.startswith("flockgp: resume:") for ln in second) == 2
+    resumed = [ln for ln in second if ln.startswith("flockgp: resume:")]
+    assert sum("holds a finished run of this config" in ln for ln in resumed) == 2
+    assert [ln for ln in resumed if "held an unfinished run of this config" in ln] == [
+        ln for ln in resumed if f"{out / '1'} held" in ln
+    ]  # job 1's own unfinished artifacts, moved aside: said so, not as another config's
+    assert len(resumed) == 3 and not any("another config" in ln for ln in second)
     assert {j: (out / j / "metrics.json").read_text() for j in ("0", "2")} == kept
     assert json.loads((out / "1" / "metrics.json").read_text())["status"] == "ok"
     assert second[-1] == f"flockgp: sweep {out}: 3 ok"

@@ -353,12 +353,7 @@ def run(overrides: list[str] | tuple[str, ...] = (), out_dir: str | Path | None 
             group given no option, ``gp=null``, or a group every run needs dropped,
             ``~disturbance``).
     """
-    group = _group_value(overrides)
-    if group is not None:
-        raise ConfigError(group[0], group[1], GROUP_WHY)
-    dropped = _dropped(overrides)
-    if dropped is not None:
-        raise ConfigError(dropped, None, DROP_WHY)
+    _check_groups(overrides)
     with _speaking():
         return run_config(compose(overrides), out_dir)
 
@@ -396,12 +391,7 @@ def _app(cfg: DictConfig) -> float:
     snap = None if multirun else callbacks.snapshot_of(out)
     try:
         with config_group(None):  # resume=true: a finished job of this config returns
-            group = _group_value(hc.overrides.task)
-            if group is not None:  # e.g. gp=[] (no option): refused before anything runs
-                raise ConfigError(group[0], group[1], GROUP_WHY)
-            dropped = _dropped(hc.overrides.task)
-            if dropped is not None:  # `~disturbance`: OmegaConf's message names no override
-                raise ConfigError(dropped, None, DROP_WHY)
+            _check_groups(hc.overrides.task)  # before anything runs
             config = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
             sweep_dir = Path(str(hc.sweep.dir)) if multirun else None
             stored = sweep.start_job(out, cfg, config, list(hc.overrides.task), sweep_dir)
@@ -511,6 +501,21 @@ REQUIRED_GROUPS = frozenset(
 )
 DROP_WHY = "a run needs one: name one of its options (python -m flockgp.run --help lists them)"
 GROUP_WHY = "choose one option of the group (python -m flockgp.run --help lists them)"
+
+
+def _check_groups(overrides) -> None:
+    """Refuse a group given no option name (``gp=[]``, ``gp=true``) or a group every run needs
+    dropped (``~disturbance``, where OmegaConf's message would name no override).
+
+    Raises:
+        ConfigError: naming the group.
+    """
+    group = _group_value(overrides)
+    if group is not None:
+        raise ConfigError(group[0], group[1], GROUP_WHY)
+    dropped = _dropped(overrides)
+    if dropped is not None:
+        raise ConfigError(dropped, None, DROP_WHY)
 
 
 def _dropped(overrides, any_option: bool = True) -> str | None:

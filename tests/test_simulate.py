@@ -572,15 +572,25 @@ def test_a_learner_with_an_earlier_runs_data_is_refused():
 def test_a_signal_in_the_loop_sets_stop_and_the_loop_leaves_it_clear(sig):
     """stop_on_interrupt: a first signal marks the monitor and sets runtime.STOP (a fit in
     progress ends there); on leaving, the earlier handlers are back and STOP is clear, so a
-    later run in the process fits as usual."""
-    from types import SimpleNamespace
+    later run in the process fits as usual. In a process of its own, whose main thread takes
+    the signal (a test worker's may not)."""
+    import subprocess
+    import sys
 
-    from flockgp.monitor import stop_on_interrupt
-    from flockgp.runtime import STOP
-
-    before = signal.getsignal(sig)
-    monitor = SimpleNamespace(interrupted=None)
-    with stop_on_interrupt(monitor):
-        signal.raise_signal(sig)
-        assert monitor.interrupted == sig and STOP.is_set()
-    assert not STOP.is_set() and signal.getsignal(sig) is before
+    code = f"""
+import signal
+from types import SimpleNamespace
+from flockgp.monitor import stop_on_interrupt
+from flockgp.runtime import STOP
+sig = signal.Signals({int(sig)})
+before = signal.getsignal(sig)
+monitor = SimpleNamespace(interrupted=None)
+with stop_on_interrupt(monitor):
+    signal.raise_signal(sig)
+    assert monitor.interrupted == sig and STOP.is_set(), (monitor.interrupted, STOP.is_set())
+assert not STOP.is_set() and signal.getsignal(sig) is before
+print("held")
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)  # fmt: skip
+    assert proc.returncode == 0 and proc.stdout.strip() == "held", proc.stderr

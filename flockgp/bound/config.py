@@ -11,9 +11,15 @@ import math
 from dataclasses import dataclass, field
 from enum import Enum
 
-from flockgp.errors import ParameterError, check_choice, check_count, check_positive
+from flockgp.errors import ParameterError, check_choice, check_count, check_positive, check_seed
+from flockgp.gp.fit import MAX_ITERS
 
-__all__ = ["BetaRule", "BoundConfig", "Hull"]
+__all__ = ["MAX_POINTS", "BetaRule", "BoundConfig", "Hull"]
+
+#: the most candidate, start or random points of the guarantee: each holds a row of every
+#: GP's kernel evaluations, so that far more take the machine's memory (a larger value is
+#: refused, not run)
+MAX_POINTS = 100_000
 
 
 class BetaRule(str, Enum):
@@ -113,14 +119,13 @@ class BoundConfig:
         ):
             raise ParameterError("pad", self.pad, "must be a finite number >= 0")
         self.max_gps = check_count("max_gps", self.max_gps)
-        self.candidates = check_count("candidates", self.candidates)
-        self.starts = check_count("starts", self.starts)
-        self.ascent_steps = check_count("ascent_steps", self.ascent_steps)
+        self.candidates = check_count("candidates", self.candidates, most=MAX_POINTS)
+        self.starts = check_count("starts", self.starts, most=MAX_POINTS)
+        self.ascent_steps = check_count("ascent_steps", self.ascent_steps, most=MAX_ITERS)
         self.lr = check_positive("lr", self.lr)
         self.certify_rtol = check_positive("certify_rtol", self.certify_rtol)
-        self.random_points = check_count("random_points", self.random_points)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
-            raise ParameterError("seed", self.seed, "must be an integer")
+        self.random_points = check_count("random_points", self.random_points, most=MAX_POINTS)
+        self.seed = check_seed("seed", self.seed)
         if self.omega is not None:
             self.omega = _box(self.omega)
 

@@ -42,6 +42,7 @@ from flockgp.errors import (
     check_count,
     check_device,
     check_positive,
+    check_seed,
 )
 from flockgp.gp.data import OnlineDataset, check_partial, make_dataset
 from flockgp.gp.exact import Exact
@@ -207,8 +208,7 @@ class GPLearner:
         ):
             if not isinstance(part, kind):
                 raise ParameterError(name, part, f"must be a {kind.__name__}")
-        if isinstance(seed, bool) or not isinstance(seed, int):
-            raise ParameterError("seed", seed, "must be an integer")
+        seed = check_seed("seed", seed)
         if not isinstance(offline, bool):
             raise ParameterError("offline", offline, "must be true or false")
         self.seed, self.offline = seed, offline

@@ -108,7 +108,8 @@ class GPModel(gpytorch.models.GP):
 
     Raises:
         ParameterError: naming the argument at fault: a batch shape that is not (n, B, d),
-            unknown inputs, a noise std or jitter that is not positive (or a jitter >= 1e-2),
+            unknown inputs, a noise std or jitter that is not positive (or a jitter >= 1e-2, a
+            noise std whose square overflows),
             or ``fit.members`` for a kind other than the exact GP.
     """
 
@@ -159,6 +160,8 @@ class GPModel(gpytorch.models.GP):
         self.inputs = check_choice("inputs", inputs, Inputs)
         self.input_dim = input_dim(self.inputs, d)
         self.noise_std = check_positive("noise_std", noise_std)
+        if not math.isfinite(self.noise_std * self.noise_std):  # s^2, on every kernel matrix
+            raise ParameterError("noise_std", noise_std, "its square overflows a float")
         if not check_positive("jitter", jitter) < 1e-2:
             raise ParameterError("jitter", jitter, "must be below the largest jitter 1e-2")
         self.jitter = float(jitter)

@@ -2,9 +2,20 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import torch
+from hypothesis import settings
+
+# Hypothesis's property tests: under "ci" (the default) each test draws the same examples on
+# every run, so that a red CI names a change of the code, not a new draw; "explore"
+# (HYPOTHESIS_PROFILE=explore, or pytest --hypothesis-profile=explore) draws new ones each run,
+# to look for inputs the fixed draw misses (a failure prints the seed that reproduces it).
+settings.register_profile("ci", derandomize=True, database=None)
+settings.register_profile("explore", derandomize=False, database=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
 @pytest.fixture

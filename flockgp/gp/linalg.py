@@ -7,6 +7,7 @@ Shapes: a batch of GPs leads every tensor, (*batch,); matrices are (*batch, m, m
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import torch
@@ -108,17 +109,23 @@ def jittered_cholesky(
     bad = (info > 0) | ~_finite_diagonal(factor)
     if not bool(bad.any()):
         return factor, bad, 0.0
+    m, batch = a.shape[-1], bad.shape
     scale = a.diagonal(dim1=-2, dim2=-1).mean(-1).abs().clamp_min(torch.finfo(a.dtype).tiny)
-    scale = scale.detach()  # the jitter is a constant of the factorized matrix
-    eye = torch.eye(a.shape[-1], dtype=a.dtype, device=a.device)
+    scale = scale.detach().reshape(-1)  # the jitter is a constant of the factorized matrix
+    flat, factor, bad = a.reshape(-1, m, m), factor.reshape(-1, m, m), bad.reshape(-1)
+    eye = torch.eye(m, dtype=a.dtype, device=a.device)
     j = float(jitter)
     while True:
-        add = torch.where(bad, j * scale, torch.zeros_like(scale))
-        f2, info = torch.linalg.cholesky_ex(a + add[..., None, None] * eye)
-        factor = torch.where(bad[..., None, None], f2, factor)
-        bad = (info > 0) | ~_finite_diagonal(factor)
+        # the matrices still failing, alone: one that a smaller jitter fixed keeps its factor
+        retry = bad.nonzero().squeeze(1)
+        f2, info = torch.linalg.cholesky_ex(flat[retry] + (j * scale[retry])[:, None, None] * eye)
+        fixed = (info == 0) & _finite_diagonal(f2)
+        factor = factor.index_copy(0, retry[fixed], f2[fixed])  # out of place: differentiable
+        bad = bad.index_fill(0, retry[fixed], False)
         if not bool(bad.any()) or j >= max_jitter * (1 - 1e-9):
-            return factor, bad, j
+            # a factor that failed is NaN: LAPACK leaves a finite partial factor
+            factor = factor.masked_fill(bad[:, None, None], math.nan)
+            return factor.view(*batch, m, m), bad.view(batch), j
         j = min(j * 10.0, max_jitter)
 
 

@@ -4,12 +4,14 @@ name the GP."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
+from torch import Tensor
 
 from flockgp.errors import NumericalError
 from flockgp.gp import GPCholeskyError, extend_cholesky, masked_gram, robust_cholesky
-from flockgp.gp.linalg import triangular_inverse
+from flockgp.gp.linalg import jittered_cholesky, triangular_inverse
 
 DT = torch.float64
 
@@ -100,6 +102,46 @@ def test_cholesky_failure_of_generic_batch_names_index():
     with pytest.raises(GPCholeskyError, match=r"for the GP of batch index \(1, 0\) ") as info:
         robust_cholesky(a, what="K_uu")
     assert info.value.index == (1, 0) and str(info.value).startswith("Cholesky of K_uu failed")
+
+
+def _indefinite(deficit: float, rotation: Tensor) -> Tensor:
+    """Q diag(1, 1, 1, -deficit) Q^T: its Cholesky fails until a jitter beyond deficit."""
+    return rotation @ torch.diag(torch.tensor([1.0, 1.0, 1.0, -deficit], dtype=DT)) @ rotation.mT
+
+
+@pytest.mark.parametrize("order", [(0, 1, 2, 3), (3, 2, 1, 0), (2, 0, 3, 1)])
+def test_each_matrix_keeps_the_smallest_jitter_that_factors_it(order, gen):
+    """Matrices that need different jitters each get the smallest that factors them: one
+    that a small jitter fixed is not retried without it (and reported failed) while another
+    still needs more. The oracle: scipy's Cholesky of a + j mean(diag a) I, j by hand (the
+    mean diagonal is 3/4 - deficit/4: a relative jitter j adds about 0.75 j)."""
+    scipy_linalg = pytest.importorskip("scipy.linalg")
+    rotation = torch.linalg.qr(torch.randn(4, 4, generator=gen, dtype=DT))[0]
+    # deficit -> the first relative jitter (from 1e-8, by tens) with 0.75 j > deficit
+    cases = [(0.0, None), (1e-6, 1e-5), (3e-4, 1e-3), (5e-3, 1e-2)]
+    mats = [torch.eye(4, dtype=DT) if d == 0.0 else _indefinite(d, rotation) for d, _ in cases]
+    a = torch.stack([mats[i] for i in order]).reshape(2, 2, 4, 4)
+    factor, bad, used = jittered_cholesky(a, jitter=1e-8, max_jitter=1e-2)
+    assert not bool(bad.any()) and used == pytest.approx(1e-2)
+    for k, i in enumerate(order):
+        jit = cases[i][1] or 0.0
+        m = mats[i].numpy()
+        want = scipy_linalg.cholesky(m + jit * m.diagonal().mean() * np.eye(4), lower=True)
+        torch.testing.assert_close(factor.reshape(4, 4, 4)[k], torch.from_numpy(want))
+    # robust_cholesky factors them all, warning once
+    with pytest.warns(RuntimeWarning, match="jitter 1e-02"):
+        torch.testing.assert_close(robust_cholesky(a), factor, rtol=0, atol=0)
+
+
+def test_a_matrix_that_fails_even_the_largest_jitter_has_a_nan_factor(gen):
+    """The failed factor is NaN (LAPACK leaves a finite partial one), the others are kept."""
+    rotation = torch.linalg.qr(torch.randn(4, 4, generator=gen, dtype=DT))[0]
+    eye = torch.eye(4, dtype=DT)
+    a = torch.stack([_indefinite(1e-6, rotation), _indefinite(0.5, rotation), eye])
+    factor, bad, used = jittered_cholesky(a, jitter=1e-8, max_jitter=1e-2)
+    assert bad.tolist() == [False, True, False] and used == pytest.approx(1e-2)
+    assert bool(torch.isnan(factor[1]).all()) and bool(torch.isfinite(factor[[0, 2]]).all())
+    torch.testing.assert_close(factor[2], eye, rtol=0, atol=0)
 
 
 def test_cholesky_jitter_rescues_singular_matrix():

@@ -134,7 +134,7 @@ class Exact(GPModel):
             a = masked_gram(a, w)
             chol, info = torch.linalg.cholesky_ex(a)
             if bool((info > 0).any()) or not bool(torch.isfinite(chol).all()):
-                chol, hyper = robust_cholesky(a, jitter=self.jitter), None  # no reuse
+                chol, hyper = robust_cholesky(a, jitter=self.jitter, mask=w), None  # no reuse
         self._last = None if hyper is None or w is not None else (tx, chol, hyper)
         self.post_weights = torch.cholesky_solve(ty.unsqueeze(-1), chol).squeeze(-1)
         self.post_factor, self.post_root = chol, None

@@ -206,10 +206,11 @@ def minimize(
     return time.perf_counter() - start
 
 
-def _log_likelihood(a: Tensor, y: Tensor, count: Tensor, jitter: float):
-    """log N(y; 0, A) / c, with the factor of A (+ e I where it needs the jitter) and
-    alpha = A^-1 y (*, m, 1), which the gradient reuses."""
-    chol, _, _ = jittered_cholesky(a, jitter=jitter)
+def _log_likelihood(a: Tensor, y: Tensor, count: Tensor, jitter: float, w: Tensor | None):
+    """log N(y; 0, A) / c, with the factor of A (+ e I where it needs the jitter, relative to
+    the valid slots' w (*, m) mean diagonal) and alpha = A^-1 y (*, m, 1), which the gradient
+    reuses."""
+    chol, _, _ = jittered_cholesky(a, jitter=jitter, mask=w)
     alpha = torch.cholesky_solve(y.unsqueeze(-1), chol)
     quad = (y.unsqueeze(-1) * alpha).sum((-2, -1))
     logdet = 2.0 * torch.diagonal(chol, dim1=-2, dim2=-1).log().sum(-1)
@@ -242,13 +243,14 @@ class _GaussianLogLik(torch.autograd.Function):
     A + e I with the escalating relative jitter e of :func:`flockgp.gp.linalg.
     jittered_cholesky` (from ``jitter``), and value and gradient are both those of
     log N(y; 0, A + e I) (e held constant): an optimizer sees one consistent function. Where
-    even the largest jitter fails, the value is NaN (a line search rejects the step)."""
+    even the largest jitter fails, the value is NaN (a line search rejects the step). For a
+    masked Gram matrix, w (*, m) gives its valid slots (the jitter's scale is theirs)."""
 
     @staticmethod
-    def forward(ctx, a: Tensor, y: Tensor, count: Tensor | None = None, jitter: float = 1e-8):
+    def forward(ctx, a, y, count=None, jitter: float = 1e-8, w: Tensor | None = None):
         if count is None:
             count = y.new_full((), float(y.shape[-1])).expand(y.shape[:-1])
-        value, chol, alpha = _log_likelihood(a, y, count, jitter)
+        value, chol, alpha = _log_likelihood(a, y, count, jitter, w)
         ctx.save_for_backward(chol, alpha, count)
         return value
 
@@ -258,7 +260,7 @@ class _GaussianLogLik(torch.autograd.Function):
         g = (grad / count)[..., None, None]
         da = _log_likelihood_da(chol, alpha, g) if ctx.needs_input_grad[0] else None
         dy = -(alpha * g).squeeze(-1) if ctx.needs_input_grad[1] else None
-        return da, dy, None, None
+        return da, dy, None, None, None
 
 
 def _batch(*shapes) -> torch.Size:
@@ -364,7 +366,7 @@ class _ScaledStationaryLogLik(torch.autograd.Function):
         # + s^2 I on the diagonal alone: the values of K + s^2 I, without two m x m passes
         a.diagonal(dim1=-2, dim2=-1).add_(noise.squeeze(-1))
         a = masked_gram(a, w, inplace=True)
-        value, chol, alpha = _log_likelihood(a, y, count, jitter)
+        value, chol, alpha = _log_likelihood(a, y, count, jitter, w)
         ctx.y_shape = y.shape
         ctx.save_for_backward(u, base, q, chol, alpha, count, w, lengthscale, outputscale, noise)
         return value
@@ -475,4 +477,4 @@ def exact_mll(
         return _GaussianLogLik.apply(a, train_y, count, jitter)
     w = mask.to(K.dtype).expand(a.shape[:-1])
     a = masked_gram(a, w)
-    return _GaussianLogLik.apply(a, train_y, w.sum(-1).clamp_min(1.0), jitter)
+    return _GaussianLogLik.apply(a, train_y, w.sum(-1).clamp_min(1.0), jitter, w)

@@ -85,18 +85,21 @@ def _finite_diagonal(factor: Tensor) -> Tensor:
 
 
 def jittered_cholesky(
-    a: Tensor, *, jitter: float = 1e-8, max_jitter: float = 1e-2
+    a: Tensor, *, jitter: float = 1e-8, max_jitter: float = 1e-2, mask: Tensor | None = None
 ) -> tuple[Tensor, Tensor, float]:
     """Batched lower Cholesky factor of a, with an escalating jitter on the failing matrices.
 
     The matrices that fail are retried, alone, with jitter * mean(diag) added to their
     diagonal, for jitter = jitter, 10 jitter, ... up to max_jitter (as gpytorch's
-    ``psd_safe_cholesky``, but relative to each matrix's scale).
+    ``psd_safe_cholesky``, but relative to each matrix's scale). For a masked Gram matrix
+    (:func:`masked_gram`) the mean is over the valid slots alone, so that a GP's jitter does
+    not depend on how many masked slots the batch's widest data set gave it.
 
     Args:
         a: symmetric matrices (*batch, m, m).
         jitter: the first relative jitter.
         max_jitter: the last.
+        mask: the valid slots (*batch, m) as 0/1 of a masked Gram matrix; None: all.
 
     Returns:
         tuple: (factor, failed, used), the factor (*batch, m, m) of a + e I (e 0 where a factors as
@@ -110,7 +113,13 @@ def jittered_cholesky(
     if not bool(bad.any()):
         return factor, bad, 0.0
     m, batch = a.shape[-1], bad.shape
-    scale = a.diagonal(dim1=-2, dim2=-1).mean(-1).abs().clamp_min(torch.finfo(a.dtype).tiny)
+    diag = a.diagonal(dim1=-2, dim2=-1)
+    if mask is None:
+        scale = diag.mean(-1)
+    else:  # the valid slots' mean (the masked slots' 1 left out; none valid: 1)
+        w = mask.to(a.dtype).expand(diag.shape)
+        scale = torch.where(w.sum(-1) > 0, (diag * w).sum(-1) / w.sum(-1).clamp_min(1.0), 1.0)
+    scale = scale.abs().clamp_min(torch.finfo(a.dtype).tiny)
     scale = scale.detach().reshape(-1)  # the jitter is a constant of the factorized matrix
     flat, factor, bad = a.reshape(-1, m, m), factor.reshape(-1, m, m), bad.reshape(-1)
     eye = torch.eye(m, dtype=a.dtype, device=a.device)
@@ -130,7 +139,12 @@ def jittered_cholesky(
 
 
 def robust_cholesky(
-    a: Tensor, *, what: str = "K + s^2 I", jitter: float = 1e-8, max_jitter: float = 1e-2
+    a: Tensor,
+    *,
+    what: str = "K + s^2 I",
+    jitter: float = 1e-8,
+    max_jitter: float = 1e-2,
+    mask: Tensor | None = None,
 ) -> Tensor:
     """Batched lower Cholesky factor of a, jittered where needed; raises where even that fails.
 
@@ -142,6 +156,7 @@ def robust_cholesky(
         what: the matrix's name in messages.
         jitter: the first relative jitter (:func:`jittered_cholesky`).
         max_jitter: the last.
+        mask: the valid slots (*batch, m) of a masked Gram matrix (:func:`jittered_cholesky`).
 
     Returns:
         The factor, (*batch, m, m).
@@ -149,7 +164,7 @@ def robust_cholesky(
     Raises:
         GPCholeskyError: naming the first GP that fails even with ``max_jitter``.
     """
-    factor, bad, j = jittered_cholesky(a, jitter=jitter, max_jitter=max_jitter)
+    factor, bad, j = jittered_cholesky(a, jitter=jitter, max_jitter=max_jitter, mask=mask)
     if bool(bad.any()):
         raise GPCholeskyError(what, tuple(int(i) for i in torch.nonzero(bad)[0]), j)
     if j > 0:

@@ -922,7 +922,7 @@ class GPModel(gpytorch.models.GP):
         with torch.no_grad():
             a = to_dense(self.covar_module(tx, tx))
         a = a + noise.unsqueeze(-1) * torch.eye(a.shape[-1], dtype=a.dtype, device=a.device)
-        return robust_cholesky(masked_gram(a, w), jitter=self.jitter)
+        return robust_cholesky(masked_gram(a, w), jitter=self.jitter, mask=w)
 
     # ----------------------------------------------------------- leave-one-out
     def loo_variance(self) -> Tensor:

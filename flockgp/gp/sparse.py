@@ -493,7 +493,8 @@ class SGPR(_Sparse):
         kuu, kuf = masked_kernels(
             self.covar_module, z, tx, self.inducing_valid, self.training_data()[2]
         )
-        chol = robust_cholesky(kuu, what="K_uu", jitter=self.jitter)
+        v = self.inducing_valid  # the jitter relative to the valid points' scale
+        chol = robust_cholesky(kuu, what="K_uu", jitter=self.jitter, mask=v)
         linv = triangular_inverse(chol)
         a = linv @ kuf  # (*, M, m): Q_ff = A^T A
         del kuf
@@ -503,7 +504,8 @@ class SGPR(_Sparse):
             lam = lam + (kff - a.square().sum(-2)).clamp_min(0.0)
         a_l = a / lam.unsqueeze(-2)
         eye = torch.eye(a.shape[-2], dtype=a.dtype, device=a.device)
-        c = robust_cholesky(eye + a_l @ a.mT, what="I + A Lambda^-1 A^T", jitter=self.jitter)
+        what = "I + A Lambda^-1 A^T"
+        c = robust_cholesky(eye + a_l @ a.mT, what=what, jitter=self.jitter, mask=v)
         w = linv.mT @ torch.cholesky_solve(a_l @ ty.unsqueeze(-1), c)
         root = torch.linalg.solve_triangular(c, linv, upper=False)
         return w.squeeze(-1), chol, root
@@ -673,7 +675,8 @@ class SVGP(_Sparse):
         kuu = masked_gram(to_dense(self.covar_module(z, z)), self.inducing_valid)
         eye = torch.eye(kuu.shape[-1], dtype=kuu.dtype, device=kuu.device)
         jit = float(strat.jitter_val)
-        chol = robust_cholesky(kuu + jit * eye, what="K_uu + jitter I", jitter=self.jitter)
+        what, v = "K_uu + jitter I", self.inducing_valid
+        chol = robust_cholesky(kuu + jit * eye, what=what, jitter=self.jitter, mask=v)
         linv = triangular_inverse(chol)
         dist = strat._variational_distribution
         w = (linv.mT @ dist.variational_mean.detach().unsqueeze(-1)).squeeze(-1)

@@ -144,6 +144,33 @@ def test_a_matrix_that_fails_even_the_largest_jitter_has_a_nan_factor(gen):
     torch.testing.assert_close(factor[2], eye, rtol=0, atol=0)
 
 
+@pytest.mark.parametrize("outputscale", [1e3, 1e-2])
+@pytest.mark.parametrize("width", [4, 5, 40])
+@pytest.mark.parametrize("robust", [False, True])
+def test_a_masked_matrix_takes_the_jitter_of_its_valid_block_alone(outputscale, width, robust):
+    """A singular 4 x 4 kernel matrix (a duplicated input) as the valid block of a masked Gram
+    matrix of any width: its factor is that of the block alone, jittered alone. Its masked
+    slots (the identity's 1) do not enter the jitter's scale, which is the valid slots'
+    mean diagonal: the outputscale here."""
+    x = torch.tensor([0.0, 0.0, 1.0, 2.0], dtype=DT)
+    k = outputscale * torch.exp(-0.5 * (x[:, None] - x[None]).square())
+    alone, bad_alone, jit_alone = jittered_cholesky(k)
+    assert not bool(bad_alone) and jit_alone > 0  # it needs a jitter
+    a = torch.eye(width, dtype=DT)
+    a[:4, :4] = k
+    w = (torch.arange(width) < 4).to(DT)
+    gram = masked_gram(a, w)
+    if robust:
+        with pytest.warns(RuntimeWarning, match="jitter"):
+            factor = robust_cholesky(gram, mask=w)
+    else:
+        factor, bad, jit = jittered_cholesky(gram, mask=w)
+        assert not bool(bad) and jit == pytest.approx(jit_alone)
+    # to round-off (the mean over the valid slots is summed in another order)
+    torch.testing.assert_close(factor[:4, :4], alone, rtol=1e-12, atol=1e-12 * outputscale)
+    assert bool((factor[:4, 4:] == 0).all()) and bool((factor[4:, :4] == 0).all())
+
+
 def test_cholesky_jitter_rescues_singular_matrix():
     ones = torch.ones(4, 4, dtype=DT).repeat(2, 1, 1)  # rank one
     ones[0] = torch.eye(4, dtype=DT)

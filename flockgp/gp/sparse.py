@@ -597,10 +597,10 @@ class SVGP(_Sparse):
     def _optimal(self, tx, ty):
         """q(u) at the ELBO's optimum (:func:`set_optimal_variational`), chunk by chunk."""
         chunks = self.chunks(tx.shape[-2])
-        if len(chunks) == 1:
+        if len(chunks) == 1:  # each mask where it is set: a switch without a refit can keep
+            # partly masked inducing points on data of one width (data mask None)
             w = self.training_data()[2]
-            masks = () if w is None else (w, self.inducing_valid)
-            set_optimal_variational(self, self.likelihood, tx, ty, *masks)
+            set_optimal_variational(self, self.likelihood, tx, ty, w, self.inducing_valid)
             return
         strat = self.variational_strategy
         dist = strat._variational_distribution
@@ -638,10 +638,11 @@ class SVGP(_Sparse):
             (n, B, d).
         """
         self._optimal(tx, ty)
-        w = self.training_data()[2]
-        if w is not None:
-            noise, v = self.likelihood.noise, self.inducing_valid
-            return -masked_elbo(self, self.covar_module, noise, tx, ty, v, w)
+        w, v = self.training_data()[2], self.inducing_valid
+        if w is not None or v is not None:
+            if w is None:
+                w = torch.ones_like(ty)
+            return -masked_elbo(self, self.covar_module, self.likelihood.noise, tx, ty, v, w)
         elbo = gpytorch.mlls.VariationalELBO(self.likelihood, self, num_data=ty.shape[-1])
         return -elbo(self.variational_strategy(tx), ty)
 

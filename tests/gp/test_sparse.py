@@ -112,3 +112,58 @@ def test_ragged_data_keep_the_valid_inducing_points(kind, ragged):
             c = int(count[i, b])
             ref = initial_inducing(tx[i, b, :, :c], 5)
             torch.testing.assert_close(z[i, b, :, : ref.shape[-2]], ref, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("kind", ["sgpr", "svgp"])
+def test_kept_partly_masked_inducing_points_on_data_no_longer_ragged(kind):
+    """A switch without a refit whose data are no longer ragged (mask None) can keep a GP's
+    old, partly masked inducing points (they bound its new data better). Its posterior is then
+    that of its valid inducing points alone: with Sigma = (K_uu + K_uf Lambda^-1 K_fu)^-1,
+    mean K_*u Sigma K_uf Lambda^-1 y and variance k_** - K_*u K_uu^-1 K_u* + K_*u Sigma K_u*
+    (Titsias 2009): SVGP at its optimal q(u), Lambda = s^2 I, K_uu and k_** plus its jitter;
+    SGPR with gpytorch's diagonal correction, Lambda = s^2 I + diag(K_ff - Q_ff)."""
+    from flockgp.gp.fit import FitOptions
+    from flockgp.gp.model import make_model
+
+    gen = torch.Generator().manual_seed(0)
+    n, batch, d, m = 1, 2, 1, 6
+    X = torch.rand(n, batch, m, 1, generator=gen, dtype=DT) * 4 - 2
+    Y = torch.sin(2 * X) + 0.1 * torch.randn(n, batch, m, 1, generator=gen, dtype=DT)
+    mask = torch.ones(n, batch, m, dtype=torch.bool)
+    mask[0, 1, 3:] = False  # GP (0, 1): 3 valid points, so 3 of its 4 inducing points
+    fit = FitOptions("adam", iters=5, warm_iters=5)
+    gpm = make_model(kind, batch_shape=(n, batch, d), inducing=4, noise_std=0.1, fit=fit)
+    gpm = gpm.double()
+    gpm.condition(X, Y, refit=True, mask=mask)
+    # the next switch: GP (0, 1)'s new samples repeat its first three, all 6 slots valid
+    X2, Y2 = X.clone(), Y.clone()
+    X2[0, 1, 3:], Y2[0, 1, 3:] = X[0, 1, :3], Y[0, 1, :3]
+    gpm.condition(X2, Y2, refit=False, mask=None)
+    tx, ty, w = gpm.training_data()
+    v = gpm.point_mask()
+    assert w is None and v is not None and v[0, 1, 0].tolist() == [1.0, 1.0, 1.0, 0.0]
+    xs = torch.linspace(-2, 2, 7, dtype=DT).reshape(1, 1, 7, 1).expand(n, batch, 7, 1)
+    xn = gpm.transform.x(xs)
+    mean, var = gpm.latent(xn)
+    jit = gpm.diag_jitter if kind == "svgp" else 0.0
+    z, s2 = gpm.inducing().detach(), gpm.noise
+    kuu_all, kuf_all = gpm.kernel_matrix(z, z), gpm.kernel_matrix(z, tx)
+    ksu_all = gpm.kernel_matrix(xn.unsqueeze(2), z)
+    kss_all = gpm.kernel_matrix(xn.unsqueeze(2), xn.unsqueeze(2), diag=True)
+    for b in range(batch):
+        keep = v[0, b, 0].bool()
+        kuu = kuu_all[0, b, 0][keep][:, keep] + jit * torch.eye(int(keep.sum()), dtype=DT)
+        kuf, ksu = kuf_all[0, b, 0][keep], ksu_all[0, b, 0][:, keep]
+        lam = s2[0, b, 0].expand(m)  # SGPR: + diag(K_ff - Q_ff), gpytorch's default
+        if kind == "sgpr" and gpytorch.settings.sgpr_diagonal_correction.on():
+            kff = gpm.kernel_matrix(tx, tx, diag=True)[0, b, 0]
+            lam = lam + (kff - (kuf * torch.linalg.solve(kuu, kuf)).sum(0)).clamp_min(0.0)
+        sigma = torch.linalg.inv(kuu + (kuf / lam) @ kuf.T)
+        want_mean = ksu @ sigma @ (kuf / lam) @ ty[0, b, 0]
+        want_var = (
+            kss_all[0, b, 0] + jit
+            - (ksu @ torch.linalg.solve(kuu, ksu.T)).diagonal()
+            + (ksu @ sigma @ ksu.T).diagonal()
+        )  # fmt: skip
+        torch.testing.assert_close(mean[0, b, 0], want_mean, rtol=1e-9, atol=1e-9)
+        torch.testing.assert_close(var[0, b, 0], want_var, rtol=1e-9, atol=1e-9)

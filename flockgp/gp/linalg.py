@@ -108,11 +108,17 @@ def jittered_cholesky(
         warns nothing, so that a fit's objective stays defined; :func:`robust_cholesky`
         reports.
     """
+    if a.dim() == 2:  # one matrix: a batch of one
+        m1 = None if mask is None else mask.unsqueeze(0)
+        factor, bad, j = jittered_cholesky(
+            a.unsqueeze(0), jitter=jitter, max_jitter=max_jitter, mask=m1
+        )
+        return factor[0], bad[0], j
     factor, info = torch.linalg.cholesky_ex(a)
     bad = (info > 0) | ~_finite_diagonal(factor)
     if not bool(bad.any()):
         return factor, bad, 0.0
-    m, batch = a.shape[-1], bad.shape
+    lapack = factor  # its layout (column-major), which the operations downstream round by
     diag = a.diagonal(dim1=-2, dim2=-1)
     if mask is None:
         scale = diag.mean(-1)
@@ -120,21 +126,22 @@ def jittered_cholesky(
         w = mask.to(a.dtype).expand(diag.shape)
         scale = torch.where(w.sum(-1) > 0, (diag * w).sum(-1) / w.sum(-1).clamp_min(1.0), 1.0)
     scale = scale.abs().clamp_min(torch.finfo(a.dtype).tiny)
-    scale = scale.detach().reshape(-1)  # the jitter is a constant of the factorized matrix
-    flat, factor, bad = a.reshape(-1, m, m), factor.reshape(-1, m, m), bad.reshape(-1)
-    eye = torch.eye(m, dtype=a.dtype, device=a.device)
+    scale = scale.detach()  # the jitter is a constant of the factorized matrix
+    eye = torch.eye(a.shape[-1], dtype=a.dtype, device=a.device)
     j = float(jitter)
     while True:
-        # the matrices still failing, alone: one that a smaller jitter fixed keeps its factor
-        retry = bad.nonzero().squeeze(1)
-        f2, info = torch.linalg.cholesky_ex(flat[retry] + (j * scale[retry])[:, None, None] * eye)
+        # the matrices still failing, alone (out of place: differentiable): one that a
+        # smaller jitter fixed keeps its factor
+        retry = bad.nonzero(as_tuple=True)
+        f2, info = torch.linalg.cholesky_ex(a[retry] + (j * scale[retry])[:, None, None] * eye)
         fixed = (info == 0) & _finite_diagonal(f2)
-        factor = factor.index_copy(0, retry[fixed], f2[fixed])  # out of place: differentiable
-        bad = bad.index_fill(0, retry[fixed], False)
+        done = tuple(i[fixed] for i in retry)
+        factor = factor.index_put(done, f2[fixed])
+        bad = bad.index_put(done, torch.zeros((), dtype=torch.bool, device=bad.device))
         if not bool(bad.any()) or j >= max_jitter * (1 - 1e-9):
-            # a factor that failed is NaN: LAPACK leaves a finite partial factor
-            factor = factor.masked_fill(bad[:, None, None], math.nan)
-            return factor.view(*batch, m, m), bad.view(batch), j
+            # a factor that failed is NaN: LAPACK leaves a finite partial one
+            factor = factor.masked_fill(bad[..., None, None], math.nan)
+            return torch.empty_like(lapack).copy_(factor), bad, j
         j = min(j * 10.0, max_jitter)
 
 

@@ -123,6 +123,9 @@ def test_each_matrix_keeps_the_smallest_jitter_that_factors_it(order, gen):
     a = torch.stack([mats[i] for i in order]).reshape(2, 2, 4, 4)
     factor, bad, used = jittered_cholesky(a, jitter=1e-8, max_jitter=1e-2)
     assert not bool(bad.any()) and used == pytest.approx(1e-2)
+    # in LAPACK's layout, as a factor that needed no jitter: the operations downstream round
+    # by it (a row-major factor moved a sparse run's late |delta| by 0.5% through its fits)
+    assert factor.stride() == torch.linalg.cholesky_ex(a)[0].stride()
     for k, i in enumerate(order):
         jit = cases[i][1] or 0.0
         m = mats[i].numpy()

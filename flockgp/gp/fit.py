@@ -19,7 +19,7 @@ from torch import Tensor
 
 from flockgp.errors import check_choice, check_count, check_positive
 from flockgp.gp.lbfgs import batched_lbfgs
-from flockgp.gp.linalg import jittered_cholesky, masked_gram
+from flockgp.gp.linalg import GPCholeskyError, jittered_cholesky, masked_gram
 from flockgp.runtime import STOP
 
 __all__ = [
@@ -209,8 +209,10 @@ def minimize(
 def _log_likelihood(a: Tensor, y: Tensor, count: Tensor, jitter: float, w: Tensor | None):
     """log N(y; 0, A) / c, with the factor of A (+ e I where it needs the jitter, relative to
     the valid slots' w (*, m) mean diagonal) and alpha = A^-1 y (*, m, 1), which the gradient
-    reuses."""
-    chol, _, _ = jittered_cholesky(a, jitter=jitter, mask=w)
+    reuses; :class:`flockgp.gp.linalg.GPCholeskyError` where even the largest jitter fails."""
+    chol, bad, used = jittered_cholesky(a, jitter=jitter, mask=w)
+    if bool(bad.any()):  # a line search rejects the step; Adam's fit stops, naming the GP
+        raise GPCholeskyError("K + s^2 I", tuple(int(i) for i in torch.nonzero(bad)[0]), used)
     alpha = torch.cholesky_solve(y.unsqueeze(-1), chol)
     quad = (y.unsqueeze(-1) * alpha).sum((-2, -1))
     logdet = 2.0 * torch.diagonal(chol, dim1=-2, dim2=-1).log().sum(-1)
@@ -243,7 +245,8 @@ class _GaussianLogLik(torch.autograd.Function):
     A + e I with the escalating relative jitter e of :func:`flockgp.gp.linalg.
     jittered_cholesky` (from ``jitter``), and value and gradient are both those of
     log N(y; 0, A + e I) (e held constant): an optimizer sees one consistent function. Where
-    even the largest jitter fails, the value is NaN (a line search rejects the step). For a
+    even the largest jitter fails, :class:`flockgp.gp.linalg.GPCholeskyError` (a line search
+    rejects the step; an Adam fit stops, naming the GP). For a
     masked Gram matrix, w (*, m) gives its valid slots (the jitter's scale is theirs)."""
 
     @staticmethod
@@ -442,11 +445,12 @@ def exact_mll(
             batches agree. The closed-form kernels only (:func:`closed_form_kernel`).
 
     Returns:
-        (*batch,) or (k,), differentiable in the hyperparameters; NaN where even the largest
-        jitter fails.
+        (*batch,) or (k,), differentiable in the hyperparameters.
 
     Raises:
         ValueError: a ``subset`` for another kernel.
+        flockgp.gp.linalg.GPCholeskyError: a K + s^2 I that does not factor even with the
+            largest jitter (a ``torch.linalg.LinAlgError``).
     """
     m = train_y.shape[-1]
     leaf = None if train_x.requires_grad else _stationary_leaf(covar_module)

@@ -57,10 +57,11 @@ def _which_gp(index: tuple[int, ...]) -> str:
     return f"batch index {index}"
 
 
-class GPCholeskyError(NumericalError):
+class GPCholeskyError(NumericalError, torch.linalg.LinAlgError):
     """A Cholesky factorization failed even with the largest jitter (a numerical failure).
 
-    A failure of the run, not bad input.
+    A failure of the run, not bad input; a ``torch.linalg.LinAlgError`` too, so that a fit's
+    L-BFGS rejects the trial step that raised it (:func:`flockgp.gp.lbfgs.batched_lbfgs`).
 
     Args:
         what: the matrix, as a formula (``"K + s^2 I"``).

@@ -264,6 +264,20 @@ def test_exact_objective_on_singular_matrices_is_that_of_the_jittered_matrix(ran
     torch.testing.assert_close(grad, sym, rtol=1e-6, atol=1e-6)
 
 
+def test_the_objective_names_a_gp_whose_matrix_fails_even_the_largest_jitter():
+    """An indefinite K + s^2 I (a negative eigenvalue of half its scale) raises the error that
+    names its GP, a LinAlgError (a line search rejects the step), where the finite partial
+    factor LAPACK leaves would have given a value."""
+    from flockgp.gp.linalg import GPCholeskyError
+
+    q = torch.linalg.qr(torch.randn(4, 4, generator=torch.Generator().manual_seed(0), dtype=DT))[0]
+    bad = q @ torch.diag(torch.tensor([1.0, 1.0, 1.0, -0.5], dtype=DT)) @ q.mT
+    a = torch.stack([torch.eye(4, dtype=DT), bad])
+    with pytest.raises(GPCholeskyError, match=r"batch index \(1,\)") as info:
+        _GaussianLogLik.apply(a, torch.ones(2, 4, dtype=DT))
+    assert isinstance(info.value, torch.linalg.LinAlgError) and info.value.jitter == 1e-2
+
+
 # ------------------------------------------------------------------ L-BFGS (FitOptions)
 #: a GP may end in another local optimum than Adam's by less than this log-likelihood (nats):
 #: the noise-only GPs' optima (outputscale 0, or a short-lengthscale fit of the noise) differ

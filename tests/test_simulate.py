@@ -452,17 +452,25 @@ def test_compile_auto_compiles_where_a_cold_compile_pays(compile_, T, states, wa
 
 @pytest.mark.slow  # a torch.compile per case: ~5 s with inductor's cache warm, ~30 s cold
 @pytest.mark.parametrize(
-    "kind, data",
-    [("exact", "first"), ("exact", "variance"), ("sgpr", "first"), ("svgp", "window")],
+    "kind, data, optimizer",
+    [
+        ("exact", "first", "lbfgs"),
+        ("exact", "first", "adam"),
+        ("exact", "variance", "lbfgs"),
+        ("sgpr", "first", "lbfgs"),
+        ("svgp", "window", "lbfgs"),
+    ],
 )
-def test_compiled_learning_gives_the_eager_trajectory(kind, data, caplog):
+def test_compiled_learning_gives_the_eager_trajectory(kind, data, optimizer, caplog):
     """A learner's loop compiles once: each data switch gives a posterior of the same padded
     shapes (GPLearner.fix_shapes), which the compiled steps take as inputs, so nothing is
     compiled again; the records are the eager loop's to round-off (float64, B = 2).
 
-    The fits are L-BFGS's: Adam's first steps are +-lr whatever the gradient's size, so a
-    round-off difference in the data can move a hyperparameter by lr (seen at 1e-3 on SGPR's
-    inducing points), and the runs would differ by that, compiled or not."""
+    The sparse kinds' fits are L-BFGS's: Adam's first steps are +-lr whatever the gradient's
+    size, and while a GP has at most M points its inducing points' gradient is round-off, so
+    a round-off difference moves them by lr and the runs differ by that, compiled or not
+    (docs/performance.md). The exact GP has no such parameter: under Adam too (the default)
+    its runs agree to round-off."""
     from torch._dynamo.utils import counters
 
     from flockgp.gp import SGPR, SVGP, Exact, Schedule, Variance, Window
@@ -479,7 +487,7 @@ def test_compiled_learning_gives_the_eager_trajectory(kind, data, caplog):
             model=kinds[kind],
             data=policies[data],
             schedule=Schedule(sample_every=0.02, update_every=0.04),
-            fit=FitOptions(iters=3, warm_iters=1, optimizer="lbfgs"),
+            fit=FitOptions(iters=3, warm_iters=1, optimizer=optimizer),
         )
         ctrl = FlockingController(k_v=K_V, k_e=K_E, graph=fw, learner=learner)
         sim = SimConfig(T=0.4, record_every=10, batch=2, **kw)

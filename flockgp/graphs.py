@@ -30,7 +30,7 @@ from flockgp.rigidity import (
     rank_test,
     relative_positions,
     required_rank,
-    unrealizable_triangle,
+    unrealizable_simplex,
 )
 
 __all__ = ["MAX_AGENTS", "Framework", "framework", "henneberg"]
@@ -109,8 +109,10 @@ class Framework:
         Raises:
             ParameterError: naming the parameter at fault (``distances``, ``edges``,
                 ``shape``): distances that are not positive and finite, a graph that is not
-                connected, an edge count other than 2n-3 (2D) or 3n-6 (3D), side lengths that
-                break a triangle inequality, or a rank below |E|.
+                connected, an edge count other than 2n-3 (2D) or 3n-6 (3D), a triangle's or (3D)
+                a tetrahedron's sides that no simplex has
+                (:func:`flockgp.rigidity.unrealizable_simplex`), or a rank below |E|. Distances
+                that pass are not proven realizable as a whole: that is NP-hard in general.
         """
         n, dim = self.n, self.dim
         ok = (self.distances > 0) & torch.isfinite(self.distances)
@@ -132,11 +134,16 @@ class Framework:
                 f"not minimally rigid: {n} agents in {dim}D need exactly {need} edges "
                 f"(|E| = {'2n-3' if dim == 2 else '3n-6'})",
             )
-        bad = unrealizable_triangle(edges, self.distances.numpy()) if self.shape is None else None
+        bad = None
+        if self.shape is None:
+            bad = unrealizable_simplex(edges, self.distances.numpy(), dim)
         if bad is not None:
             sides = self.distances[_edge_ids(self.edges, bad)].tolist()
-            tri = "-".join(str(a + 1) for a in bad)
-            raise ParameterError("distances", sides, f"agents {tri}: no triangle has these sides")
+            which = "-".join(str(a + 1) for a in bad)
+            simplex = "triangle" if len(bad) == 3 else "tetrahedron"
+            raise ParameterError(
+                "distances", sides, f"agents {which}: no {simplex} has these sides"
+            )
         test = rank_test(check_rank, n * dim)
         if test is not None:
             where, at = self.shape, "the target shape"

@@ -35,7 +35,7 @@ __all__ = [
     "rigidity_rank",
     "squared_distance_error",
     "trivial_motions",
-    "unrealizable_triangle",
+    "unrealizable_simplex",
 ]
 
 #: Above this many degrees of freedom d*n the rank test is the sparse one, not a dense SVD.
@@ -383,28 +383,56 @@ def edge_list(edges, n: int) -> np.ndarray:
     return e
 
 
-def unrealizable_triangle(edges: np.ndarray, distances: np.ndarray, rtol: float = 1e-9):
-    """The first triangle of the graph whose desired sides break the triangle inequality.
+def unrealizable_simplex(edges: np.ndarray, distances: np.ndarray, dim: int, rtol: float = 1e-9):
+    """The first clique of the graph whose desired sides no simplex in R^dim has.
 
-    No configuration then realizes the distances.
+    The cliques checked are the triangles and, in 3D, the tetrahedra (K4): the largest cliques
+    a minimally rigid graph holds, since K_(d+2) has one edge more than the d n - d (d + 1) / 2
+    that minimal rigidity allows on its n = d + 2 agents.
+    Sides d_ab of points p_0..p_k are realized in R^k iff the Gram matrix
+    G_ab = (d_0a^2 + d_0b^2 - d_ab^2) / 2 (a, b = 1..k) is positive semidefinite (Schoenberg's
+    criterion; for a triangle it is the triangle inequality, for a tetrahedron that and a
+    Cayley-Menger determinant 288 V^2 >= 0). A failing clique means that no configuration
+    realizes the distances; the converse does not hold for the graph as a whole.
 
     Args:
         edges: (E, 2) pairs of 0-based agent indices.
         distances: the desired distances d_k (E,).
-        rtol: the relative slack on the inequality (round-off of collinear sides).
+        dim: d, 2 or 3.
+        rtol: the slack on G's smallest eigenvalue, relative to the clique's largest squared
+            side (round-off of flat simplices).
 
     Returns:
-        (i, j, k), 0-based with i < j < k, or None if every triangle is realizable.
+        the clique's agents (i, j, k) or (i, j, k, l), 0-based and increasing, triangles
+        first; or None if every clique is realizable.
     """
     d = {(int(i), int(j)): float(x) for (i, j), x in zip(edges, distances, strict=True)}
     d.update({(j, i): x for (i, j), x in list(d.items())})
     nbrs: dict[int, set[int]] = {}
     for i, j in d:
         nbrs.setdefault(i, set()).add(j)
-    for (i, j), dij in d.items():
-        for k in nbrs[i] & nbrs[j]:
-            if i < j < k and 2 * max(dij, d[i, k], d[j, k]) > (1 + rtol) * (
-                dij + d[i, k] + d[j, k]
-            ):
-                return i, j, k
+    triangles = [(i, j, k) for (i, j) in d if i < j for k in sorted(nbrs[i] & nbrs[j]) if k > j]
+    cliques = [triangles]
+    if dim == 3:
+        cliques.append(
+            [
+                (*t, m)
+                for t in triangles
+                for m in sorted(nbrs[t[0]] & nbrs[t[1]] & nbrs[t[2]])
+                if m > t[2]
+            ]
+        )
+    for found in cliques:
+        if not found:
+            continue
+        pts = np.asarray(found)  # (C, k + 1)
+        sq = np.array(
+            [[d[a, b] ** 2 if a != b else 0.0 for b in row] for row in found for a in row]
+        )
+        sq = sq.reshape(len(found), pts.shape[1], pts.shape[1])
+        gram = 0.5 * (sq[:, 0, 1:, None] + sq[:, 0, None, 1:] - sq[:, 1:, 1:])
+        low = np.linalg.eigvalsh(gram)[:, 0]
+        bad = np.flatnonzero(low < -rtol * sq.max(axis=(1, 2)))
+        if bad.size:
+            return tuple(int(a) for a in pts[bad[0]])
     return None

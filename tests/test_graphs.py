@@ -30,6 +30,7 @@ from flockgp.rigidity import (
     rigidity_rank,
     squared_distance_error,
     trivial_motions,
+    unrealizable_simplex,
 )
 
 RFramework.silence_numerical_coord_warns = True
@@ -389,6 +390,87 @@ def test_zero_length_edge_in_shape_is_rejected():
     """Two agents at the same target point give d_k = 0: the shape is named, not the
     distances the user never set."""
     _expect_error("shape", distances=None, shape=[[0.0, 0.0], [0.0, 0.0], [1.0, 1.0]])
+
+
+# ------------------------------------------------------------------ realizable distances
+K4 = [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]]
+
+
+def _heron_16_area_sq(a, b, c):
+    """16 A^2 of a triangle with sides a, b, c (Heron's formula): negative where none has them."""
+    return (a + b + c) * (-a + b + c) * (a - b + c) * (a + b - c)
+
+
+def _cayley_menger_288_volume_sq(sides):
+    """288 V^2 of a tetrahedron with the K4 sides d_01, d_02, d_03, d_12, d_13, d_23: the
+    Cayley-Menger determinant, a 5 x 5 bordered determinant of the squared sides."""
+    sq = np.zeros((4, 4))
+    for (i, j), x in zip(K4, sides, strict=True):
+        sq[i, j] = sq[j, i] = x**2
+    cm = np.ones((5, 5))
+    cm[0, 0], cm[1:, 1:] = 0.0, sq
+    return np.linalg.det(cm)
+
+
+def test_triangle_sides_realizable_as_heron_says(rng):
+    """A 2D triangle's sides are refused exactly where Heron's 16 A^2 is negative."""
+    refused = 0
+    for _ in range(200):
+        sides = rng.uniform(0.2, 2.0, 3)
+        area = _heron_16_area_sq(*sides) / sides.max() ** 4
+        if abs(area) < 1e-6:
+            continue
+        got = unrealizable_simplex(np.array([[0, 1], [1, 2], [0, 2]]), sides, 2)
+        assert (got == (0, 1, 2)) == (area < 0), sides
+        refused += got is not None
+    assert 20 < refused < 180  # both outcomes drawn
+
+
+def test_tetrahedron_sides_realizable_as_cayley_menger_says(rng):
+    """A K4's sides are refused exactly where a face breaks Heron or 288 V^2 < 0 (the
+    Cayley-Menger determinant): sides near 1, so that most faces are triangles."""
+    faces = [(0, 1, 3), (0, 2, 4), (1, 2, 5), (3, 4, 5)]  # side indices of each face
+    verdicts = {"face": 0, "volume": 0, "realizable": 0}
+    for _ in range(400):
+        sides = rng.uniform(0.5, 1.6, 6)
+        face = min(_heron_16_area_sq(*sides[list(f)]) for f in faces) / sides.max() ** 4
+        volume = _cayley_menger_288_volume_sq(sides) / sides.max() ** 6
+        if abs(face) < 1e-6 or abs(volume) < 1e-6:
+            continue
+        got = unrealizable_simplex(np.array(K4), sides, 3)
+        kind = "face" if face < 0 else "volume" if volume < 0 else "realizable"
+        assert (got is None) == (kind == "realizable"), (sides, kind, got)
+        if kind == "face":
+            assert len(got) == 3  # the triangle, found before the tetrahedron
+        verdicts[kind] += 1
+    assert min(verdicts.values()) > 10, verdicts  # each case drawn
+
+
+@pytest.mark.parametrize("dim,flat", [(2, 0.0), (3, 0.0), (3, 1e-6)], ids=["2d", "3d", "3d-flat"])
+def test_realizable_distances_pass(dim, flat, rng):
+    """Sides taken from a configuration pass, a near-flat tetrahedron included."""
+    for _ in range(20):
+        fw = henneberg(12, dim, seed=int(rng.integers(1000)))
+        q = fw.shape.numpy().copy()
+        if flat:
+            q[:, 2] *= flat  # squash onto a plane: every tetrahedron nearly flat
+        e = fw.edges.numpy()
+        sides = np.linalg.norm(q[e[:, 0]] - q[e[:, 1]], axis=1)
+        assert unrealizable_simplex(e, sides, dim) is None
+
+
+def test_tetrahedron_no_shape_has_is_refused():
+    """K4 with one side 1.99 and five sides 1: every face is a triangle (1.99 < 2), but the
+    two faces on the long side are too flat to close around it: 288 V^2 < 0."""
+    sides = [1.99, 1.0, 1.0, 1.0, 1.0, 1.0]
+    assert _heron_16_area_sq(1.99, 1.0, 1.0) > 0 > _cayley_menger_288_volume_sq(sides)
+    q0 = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    with pytest.raises(ParameterError) as info:
+        framework(q0=q0, edges=K4, dim=3, distances=sides)
+    assert info.value.param == "distances"
+    assert "agents 1-2-3-4: no tetrahedron" in str(info.value)
+    # a regular tetrahedron's sides pass
+    assert framework(q0=q0, edges=K4, dim=3, distances=[1.0] * 6).shape is None
 
 
 # ------------------------------------------------------------------ the sparse rank test

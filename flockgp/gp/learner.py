@@ -239,6 +239,7 @@ class GPLearner:
         if not isinstance(offline, bool):
             raise ParameterError("offline", offline, "must be true or false")
         self.seed, self.offline = seed, offline
+        self._given = False  # fit_offline's data replaced the policy's
         self.model: GPModel | None = None
         self.data: OnlineDataset | None = None
 
@@ -454,7 +455,8 @@ class GPLearner:
         """Switch the data set (and refit where due) if a switch is due at time t.
 
         A switch is due from ``first_update`` on, every ``update_every``, where at least 2
-        points and new data since the last switch are held (the module docstring).
+        points and new data since the last switch are held (the module docstring). A due time
+        that finds no new data passes: switches happen only on the ``update_every`` grid.
 
         Args:
             t: the time [s].
@@ -471,6 +473,7 @@ class GPLearner:
         data = self.data
         m = data.m
         if m < 2 or data.version == self._v_switched:
+            self._advance_schedule(t)  # nothing new: the switch waits for the grid's next time
             return False
         new = int((data.accepted - self._accepted_at_fit).max())
         final = not data.acquiring(t + self.schedule.sample_every)  # the data change no more
@@ -496,6 +499,11 @@ class GPLearner:
         self._v_switched = data.version
         data.mark_switched()
         self.switch_times.append(round(float(t), 9))
+        self._advance_schedule(t)
+        return True
+
+    def _advance_schedule(self, t: float) -> None:
+        """Move the next due switch to the first time of the ``update_every`` grid after t."""
         now, every = t + 1e-9 * max(1.0, abs(t)), self.schedule.update_every
         if (now - self._next_update) / every < MAX_UPDATE_STEPS:
             while self._next_update <= now:  # the schedule's own sums
@@ -503,10 +511,13 @@ class GPLearner:
         else:  # update_every far below the time step (even below the clock's resolution at t,
             # where the sum would never move): the next switch is due at the next time
             self._next_update = math.nextafter(now, math.inf)
-        return True
 
     def fit_offline(self, X: Tensor, Y: Tensor) -> float:
         """Fit once to given data: no noise added, no budget (a bound learner).
+
+        The data are then final: the learner is offline (:meth:`measure` and
+        :meth:`maybe_switch` do nothing), its summary's policy reads ``given`` and its switching
+        has stopped. A sample with a NaN or infinite value is dropped, as online.
 
         Args:
             X: raw GP inputs (n, B, m, p).
@@ -532,6 +543,7 @@ class GPLearner:
         self.model.condition(self.data.X, self.data.Y, refit=True)
         self._m_fitted, self._v_switched = self.data.m, self.data.version
         self.switch_times.append(0.0)
+        self.offline, self._given = True, True
         return self.model.fit_times[-1] if len(self.model.fit_times) > fits else 0.0
 
     @property
@@ -541,9 +553,11 @@ class GPLearner:
         True where the policy stores nothing more (``first``: the budget is full; ``window``,
         ``variance``: past ``acquire_until``) and the last data are switched in.
         ``variance`` without ``acquire_until`` gives False: ``last_switch_time`` then tells
-        when its switching ceased.
+        when its switching ceased. An offline learner never switches: True.
         """
         self._bound_model()
+        if self.offline:
+            return True
         t = self._t_last if self._t_last is not None else 0.0
         return not self.data.acquiring(t) and self.data.version == self._v_switched
 
@@ -551,17 +565,17 @@ class GPLearner:
         """The schedule's facts, plain Python (for metrics.json).
 
         Returns:
-            The model, inputs and policy; ``m``, the data width (the most samples a data set
-            holds); ``budget``; ``stored``, the samples accepted (replacements included) in
-            total over the (agent, member) data sets, each counted once for its d output GPs;
-            ``dropped``; the switch count and first and last switch times; the fit count,
-            total fit time and the data widths of the fits.
+            The model, inputs and policy (``given`` after :meth:`fit_offline`); ``m``, the
+            data width (the most samples a data set holds); ``budget``; ``stored``, the samples
+            accepted (replacements included) in total over the (agent, member) data sets, each
+            counted once for its d output GPs; ``dropped``; the switch count and first and last
+            switch times; the fit count, total fit time and the data widths of the fits.
         """
         fits, data = self._bound_model().fit_times, self.data
         return {
             "model": self.model.kind.value,
             "inputs": self.inputs.value,
-            "policy": data.policy.value,
+            "policy": "given" if self._given else data.policy.value,
             "m": data.m,
             "budget": self.budget,
             "stored": int(data.accepted.sum()),

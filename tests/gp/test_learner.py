@@ -418,6 +418,30 @@ def test_fit_offline_stores_data_in_learner_dtype():
     torch.testing.assert_close(learner.mean(x), ref.mean(x), rtol=0, atol=0)
 
 
+@pytest.mark.parametrize("policy", ["first", "window", "variance"])
+def test_fit_offline_data_are_final(policy):
+    """After fit_offline the data are the given ones, whatever the policy: the summary names
+    them ``given``, switching has stopped (a NaN row dropped included), and later samples are
+    not stored."""
+    data = {"first": None, "window": Window, "variance": functools.partial(Variance, warmup=0)}
+    learner = GPLearner(budget=50, data=data[policy], fit=FitOptions(iters=2)).bind(2, 1, 2)
+    gen = torch.Generator().manual_seed(4)
+    X = torch.randn(2, 1, 8, 2, generator=gen, dtype=DT)
+    Y = torch.sin(X)
+    Y[0, 0, 3, 1] = float("nan")  # a sample dropped: the data set is not full
+    with pytest.warns(RuntimeWarning, match="NaN"):
+        learner.fit_offline(X, Y)
+    info = learner.summary()
+    assert (info["policy"], info["switching_stopped"], info["dropped"]) == ("given", True, 1)
+    assert (info["m"], info["switches"]) == (7, 1)
+    v = torch.zeros(2, 1, 2, 2, dtype=DT)
+    for k in range(4):  # an online step after the fit stores and switches nothing
+        learner.measure(0.05 * k, v, torch.ones(2, 1, 2, dtype=DT))
+        learner.maybe_switch(0.05 * k)
+    info = learner.summary()
+    assert (info["m"], info["switches"], info["switching_stopped"]) == (7, 1, True)
+
+
 @pytest.mark.parametrize("kind", ["exact", "sgpr", "svgp"])
 def test_learned_force_is_accurate(kind):
     """Online learning of f(v) = 300 sin(0.2 v): held-out RMSE below 5% of the amplitude."""
@@ -560,6 +584,55 @@ def test_switching_stops_once_the_last_data_are_switched_in(policy):
     assert not learner.switching_stopped  # the third sample is not switched in yet
     assert learner.maybe_switch(0.075)
     assert learner.switching_stopped and learner.switch_times == [0.025, 0.075]
+
+
+def _on_grid(times, first, every):
+    """Whether each time is first + k every for a whole k."""
+    k = (np.asarray(times) - first) / every
+    return np.abs(k - np.round(k)) < 1e-6
+
+
+def test_a_due_switch_without_new_data_waits_for_the_grid():
+    """Samples every 25 ms, switches every 50 ms: the samples at 75 and 100 ms are dropped
+    (NaN), so the switch due at 100 ms finds nothing new. The sample at 125 ms does not switch
+    off the grid: the next switch is at 150 ms."""
+    learner = GPLearner(
+        budget=40,
+        schedule=Schedule(sample_every=0.025, update_every=0.05, first_update=0.05),
+        fit=FitOptions(iters=2, warm_iters=1),
+    ).bind(1, 1, 1)
+    gen = torch.Generator().manual_seed(3)
+    switched = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the dropped samples' warning
+        for k in range(9):
+            t = round(0.025 * k, 9)
+            v = torch.rand(1, 1, 1, generator=gen, dtype=DT)
+            y = torch.full_like(v, float("nan")) if k in (3, 4) else torch.sin(3 * v)
+            learner.measure(t, torch.stack((torch.zeros_like(v), v), -2), y)
+            switched[t] = learner.maybe_switch(t)
+    assert learner.data.dropped == 2
+    assert [t for t, s in switched.items() if s] == [0.05, 0.15, 0.2]
+    assert learner.switch_times == [0.05, 0.15, 0.2]
+
+
+@pytest.mark.parametrize("threshold", [0.5, 2.0])
+def test_variance_switches_only_on_the_update_grid(threshold, gen):
+    """Event-triggered data store at some samples only; every switch is on the update_every
+    grid and at least update_every after the one before."""
+    learner = GPLearner(
+        budget=15,
+        model=functools.partial(Exact, noise_std=0.1),
+        data=functools.partial(Variance, threshold=threshold, warmup=2),
+        schedule=Schedule(sample_every=0.025, update_every=0.05, first_update=0.05),
+        fit=FitOptions(iters=2, warm_iters=1),
+    ).bind(2, 1, 1)
+    for t in _stream(learner, gen, seconds=3.0, every=0.025):
+        learner.maybe_switch(round(t, 9))
+    times = np.asarray(learner.switch_times)
+    assert len(times) >= 3 and len(learner.sample_times) > len(times)
+    assert np.all(_on_grid(times, 0.05, 0.05)), times
+    assert np.all(np.diff(times) >= 0.05 - 1e-9)
 
 
 def test_ragged_data_refit_when_the_widest_data_set_doubled():

@@ -1,8 +1,12 @@
 """The inducing-point GP kinds, M points per GP:
 
-- :class:`SGPR`: Titsias' collapsed bound (gpytorch's prediction, with the FITC-style diagonal
-  correction Lambda = s^2 + diag(K_ff - Q_ff) when ``gpytorch.settings.sgpr_diagonal_correction``
-  is on, the default);
+- :class:`SGPR`: fitted by Titsias' collapsed bound (its noise Lambda = s^2 I). The posterior
+  is gpytorch's by default, with the FITC-style diagonal correction
+  Lambda = s^2 + diag(K_ff - Q_ff) (``gpytorch.settings.sgpr_diagonal_correction`` on): so its
+  mean is not Titsias' predictive mean, and the prediction is not of the model the bound fitted.
+  With the setting off it is Titsias' predictive distribution (mean and variance
+  ``k(x*, x*) - Q(x*, x*) + k(x*, Z) Sigma k(Z, x*)``), where gpytorch's own variance is then
+  DTC's;
 - :class:`SVGP`: a whitened variational GP fitted by the ELBO, with q(u) at its closed-form
   optimum (:func:`set_optimal_variational`).
 
@@ -36,7 +40,7 @@ from linear_operator import to_dense
 from linear_operator.utils.cholesky import psd_safe_cholesky
 from torch import Tensor
 
-from flockgp.errors import check_count
+from flockgp.errors import ParameterError, check_count
 from flockgp.gp.features import Inputs
 from flockgp.gp.fit import FitOptions
 from flockgp.gp.kernels import rbf
@@ -265,6 +269,10 @@ class _Sparse(GPModel):
 
     Args: as :class:`flockgp.gp.model.GPModel`, and ``inducing``: M, the most inducing points
     per GP (min(M, m) are used).
+
+    Raises:
+        ParameterError: as :class:`flockgp.gp.model.GPModel`; a kernel with hyperparameter
+            priors (named ``kernel``: the objectives here have no prior term).
     """
 
     optional_buffers: ClassVar[tuple[str, ...]] = (*GPModel.optional_buffers, "inducing_valid")
@@ -295,6 +303,14 @@ class _Sparse(GPModel):
             fit=fit,
             seed=seed,
         )
+        priors = [name for name, *_ in self.named_priors()]
+        if priors:  # neither the collapsed bound nor the masked ELBO has a prior term
+            raise ParameterError(
+                "kernel",
+                priors,
+                f"{self.kind.value} fits without hyperparameter priors: drop them, or use the "
+                "exact GP",
+            )
         self.inducing_count = check_count("inducing", inducing)
         self._config["inducing"] = self.inducing_count
         self.register_buffer("inducing_valid", None)

@@ -8,6 +8,7 @@ import gpytorch
 import pytest
 import torch
 
+from flockgp.errors import ParameterError
 from flockgp.gp.sparse import initial_inducing, masked_inducing
 
 from .gp_cases import KERNELS, KINDS, fixed, gp_kind, normalized, perturb_hyperparameters
@@ -167,3 +168,23 @@ def test_kept_partly_masked_inducing_points_on_data_no_longer_ragged(kind):
         )  # fmt: skip
         torch.testing.assert_close(mean[0, b, 0], want_mean, rtol=1e-9, atol=1e-9)
         torch.testing.assert_close(var[0, b, 0], want_var, rtol=1e-9, atol=1e-9)
+
+
+def _rbf_with_prior(batch_shape=(), ard_num_dims=None):
+    bs = torch.Size(batch_shape)
+    prior = gpytorch.priors.GammaPrior(2.0, 0.2)
+    base = gpytorch.kernels.RBFKernel(
+        batch_shape=bs, ard_num_dims=ard_num_dims, lengthscale_prior=prior
+    )
+    return gpytorch.kernels.ScaleKernel(base, batch_shape=bs)
+
+
+@pytest.mark.parametrize("kind", ["sgpr", "svgp"])
+def test_a_kernel_with_priors_is_refused_by_the_sparse_kinds(kind):
+    """Their objectives have no prior term (gpytorch's SVGP ELBO has, on full data only): a
+    kernel with a hyperparameter prior is refused, naming it, rather than fitted without."""
+    with pytest.raises(ParameterError) as info:
+        gp_kind(kind, _rbf_with_prior, (1, 2, 1), inducing=4)
+    assert info.value.param == "kernel" and "lengthscale_prior" in str(info.value)
+    exact = gp_kind("exact", _rbf_with_prior, (1, 2, 1))  # the exact GP keeps them
+    assert any("lengthscale_prior" in name for name, *_ in exact.named_priors())

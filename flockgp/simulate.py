@@ -106,7 +106,7 @@ class SimConfig:
             raise ParameterError(
                 key, value, f"gives {self.T / self.dt:.3g} steps of dt (at most {MAX_STEPS:.0e})"
             )
-        if abs(self.T / self.dt - round(self.T / self.dt)) > 1e-6 * max(1.0, self.T / self.dt):
+        if abs(self.T / self.dt - round(self.T / self.dt)) > 1e-9 * max(1e3, self.T / self.dt):
             raise ParameterError("T", self.T, f"must be a whole number of steps dt={self.dt}")
 
     @property
@@ -305,7 +305,8 @@ def simulate(
     if mon.bar is not None:
         mon.bar.close()
     r = min(mon.r, len(ts))
-    done = int(round(float(ts[-1]) / sim.dt))
+    # the steps taken: to the stop where the run stopped early (past its last record)
+    done = steps if mon.stopped_at is None else int(round(mon.stopped_at / sim.dt))
     if mon.status == "diverged":  # keep what was recorded before the bound was crossed
         good = torch.isfinite(xs).flatten(1).all(1) & (xs.abs().flatten(1).amax(1) <= sim.max_state)
         # the initial state is kept even where it is already beyond the bound

@@ -274,6 +274,8 @@ def test_divergence_keeps_the_records_before_it(kw):
         assert res.error == bound
     assert res.diverged_at is not None and 0 < res.diverged_at < kw["T"]
     assert res.stopped_at == res.diverged_at
+    # the steps taken are those to the stop, not to the last record kept
+    assert res.steps == round(res.diverged_at / kw["dt"]) and res.steps_per_s > 0
     t = res.t.numpy()
     R = len(t)
     assert R >= 1 and res.q.shape[0] == R and res.u.shape[0] == R and res.f_true.shape[0] == R
@@ -284,6 +286,18 @@ def test_divergence_keeps_the_records_before_it(kw):
         assert float(x.abs().max()) <= kw["max_state"]
     # the first record that was dropped is past the bound: the records stop just before it
     assert res.diverged_at - t[-1] <= 10 * kw["dt"] + 1e-9
+
+
+def test_a_run_stopped_between_records_counts_its_steps_to_the_stop():
+    """Records every 1,000 steps, divergence checked every 100: the run stops between records,
+    and its steps (and steps/s) are those to the stop, not to the last record (0)."""
+    fw = builtin_graph("tetra")
+    dist = load_disturbance("tetra")
+    ctrl = FlockingController(k_v=1.0, k_e=1.0, graph=fw, disturbance=dist)
+    sim = SimConfig(T=20.0, dt=0.05, record_every=1000)
+    res = simulate(fw, ctrl, dist, sim, progress=False)
+    assert res.status == "diverged" and len(res.t) == 1  # only the initial state recorded
+    assert res.steps == round(res.stopped_at / 0.05) >= 100 and res.steps_per_s > 0
 
 
 class _FailingLearner:
@@ -346,6 +360,9 @@ def test_numerical_failure_stops_the_run_and_keeps_its_records():
         ({"dt": -1e-3}, "dt"),
         ({"dt": math.nan}, "dt"),
         ({"T": 0.1, "dt": 0.2}, "dt"),
+        ({"T": 0.3, "dt": 0.2}, "T"),  # 1.5 steps
+        ({"T": 600.0004, "dt": 1e-3}, "T"),  # 0.4 of a step off, at 6e5 steps
+        ({"T": 20.00002, "dt": 1e-3}, "T"),  # 0.02 of a step
         ({"record_every": 0}, "record_every"),
         ({"record_every": 2.5}, "record_every"),
         ({"batch": 0}, "batch"),
@@ -378,6 +395,8 @@ def test_cuda_device_without_cuda():
 def test_sim_config_steps():
     assert SimConfig().steps == 20000
     assert SimConfig(T=0.3, dt=0.1).steps == 3
+    assert SimConfig(T=600.0, dt=1e-3).steps == 600_000  # T / dt's round-off is no step off
+    assert SimConfig(T=2e4 * 0.7, dt=0.7).steps == 20_000
     assert SimConfig(batch=4.0).batch == 4
 
 

@@ -65,6 +65,7 @@ from flockgp.errors import (
 )
 from flockgp.gp.fit import ITERS_WHY, MAX_ITERS
 from flockgp.gp.learner import BUDGET_WHY, sample_steps
+from flockgp.integrate import record_count
 from flockgp.metrics import summary
 from flockgp.simulate import SimConfig, simulate
 from flockgp.study import report, sweep
@@ -195,6 +196,75 @@ def controller_node(cfg: DictConfig, variant: str | None = None) -> DictConfig:
     return OmegaConf.create(tree).controller
 
 
+#: fewer records than this (the initial and the final state only) make a run warn: its
+#: metrics read the records
+MIN_RECORDS = 3
+
+
+def check_compare(cfg: DictConfig) -> None:
+    """Refuse a ``compare`` preset that the main controller would stand in for, or repeat.
+
+    A preset named as the main controller is dropped (:func:`compared`): that is right only
+    where the two are the same law. A preset of the main controller's law under another name
+    would run it twice, under two labels.
+
+    Raises:
+        ConfigError: naming ``controller.name`` (the main controller carries a preset's name
+            but not its law) or ``compare`` (a preset that is the main controller's law).
+    """
+    main = cfg.controller.name
+
+    def law(node: DictConfig) -> dict:
+        tree = OmegaConf.to_container(node, resolve=True)
+        tree.pop("name", None)
+        return tree
+
+    for v in cfg.compare:
+        node = controller_node(cfg, str(v))
+        same_law = law(node) == law(cfg.controller)
+        if str(v) == str(main) and not same_law:
+            raise ConfigError(
+                "controller.name",
+                main,
+                f"is the name of the compare preset {main!r}, but the controller is not that law "
+                f"(another learner, prior or target): rename it, or drop {main!r} from compare",
+            )
+        if str(v) != str(main) and same_law:
+            raise ConfigError(
+                "compare",
+                str(v),
+                f"is the main controller's law ({main!r}) again: drop it from compare",
+            )
+
+
+def never_switches(learner, T: float) -> tuple[str, float, str] | None:
+    """Why a learner cannot switch its data within a run of T s, or None where it can.
+
+    A switch needs two samples (at 0 and ``sample_every``), stored while the policy acquires
+    (``acquire_until``), and a due time (``first_update`` on) within T; without one, the
+    learning law runs as the nominal law under its name.
+
+    Args:
+        learner: a bound :class:`flockgp.gp.learner.GPLearner`.
+        T: the run's horizon [s].
+
+    Returns:
+        (key, value, why) for :class:`flockgp.errors.ConfigError`, or None.
+    """
+    every, first = learner.sample_every, learner.schedule.first_update
+    until = getattr(learner.data, "acquire_until", None)
+    tol = 1e-9 * max(1.0, T)
+    after = "so no data switch happens and the learning law runs as the nominal one"
+    if until is not None and every > until + tol and until < T:
+        why = f"stops the data before the second sample (at gp.schedule.sample_every={every}), "
+        return "gp.data.acquire_until", until, why + after
+    if every > T + tol:
+        return "gp.schedule.sample_every", every, f"leaves one sample within sim.T={T}, {after}"
+    if first > T + tol:
+        return "gp.schedule.first_update", first, f"is after sim.T={T}, {after}"
+    return None
+
+
 def compared(cfg: DictConfig) -> list[str]:
     """The ``compare`` presets that run beside the main controller: all but one named as the
     main controller (``controller=nominal`` under the default ``compare: [nominal]`` runs the
@@ -253,6 +323,7 @@ def run_variants(cfg: DictConfig, progress: bool = False, out_dir=None) -> dict[
     with config_group("sim"):  # before any controller or GP allocates for the batch
         runtime.check_run_memory(sim, graph.n, graph.dim, len(nodes))
     ctrls = {v: make_controller(cfg, node, sim, graph, dist) for v, node in nodes.items()}
+    check_compare(cfg)  # after the controllers' own errors (a prior's path, a learner's key)
     names = [c.name for c in ctrls.values()]
     for variant, ctrl in list(ctrls.items())[1:]:
         if names.count(ctrl.name) > 1:  # e.g. a main controller named from its model
@@ -264,11 +335,22 @@ def run_variants(cfg: DictConfig, progress: bool = False, out_dir=None) -> dict[
         if ctrl.learner is not None:
             with config_group("gp.schedule"):  # before any run: named by its key
                 sample_steps(ctrl.learner.sample_every, sim.dt)
+        if ctrl.learner is not None:
+            never = never_switches(ctrl.learner, sim.T)
+            if never is not None:
+                raise ConfigError(*never)
         if ctrl.learner is not None and ctrl.learner.sample_every < sim.dt * (1 - 1e-9):
             log.warning(
                 f"gp.schedule.sample_every={ctrl.learner.sample_every} is shorter than "
                 f"sim.dt={sim.dt}: the GPs sample every step"
             )
+    records = record_count(sim.steps, sim.record_every)
+    if records < MIN_RECORDS:
+        log.warning(
+            f"sim.record_every={sim.record_every} leaves {records} records of the run's "
+            f"{sim.steps} steps: the metrics read the records (the force error's second half, "
+            "the settling time, the smallest distance)"
+        )
     threads = runtime.apply_threads(cfg.get("threads", "auto"), graph.n * sim.batch)
     title = label(cfg, graph, dist.name, compare=others)
     log.info(start_line(f"{title}; {threads} thread(s)", out_dir))

@@ -116,10 +116,43 @@ class SweepSummary(sweep.SweepProgress, Callback):
             os.close(self._lock)
             self._lock = None
 
+    @staticmethod
+    def repeated_value(overrides: list[str]) -> str | None:
+        """The first sweep override that lists one value twice (``seed=0,0``), as a line.
+
+        Such a sweep runs one job twice, and its report would count the two as two samples.
+        """
+        parser = OverridesParser.create(config_loader=GlobalHydra.instance().config_loader())
+        for o in parser.parse_overrides(overrides):
+            if o.is_sweep_override():
+                values = list(o.sweep_string_iterator())
+                twice = [v for i, v in enumerate(values) if v in values[:i]]
+                if twice:
+                    return (
+                        f"{o.key_or_group}={','.join(values)}: sweeps {twice[0]} twice (one job "
+                        "run twice, which the report would count as two samples)"
+                    )
+        return None
+
     def on_multirun_start(self, config, **kwargs) -> None:
         """Lock the sweep dir (refused where another sweep writes it, or where it holds an
-        earlier sweep's jobs without ``resume=true``), then :mod:`flockgp.study.sweep`'s."""
+        earlier sweep's jobs without ``resume=true``), then :mod:`flockgp.study.sweep`'s; a
+        sweep override that lists a value twice is refused first."""
         folder = Path(str(config.hydra.sweep.dir)).absolute()
+        params = [f"{k}={v}" for k, v in (config.hydra.sweeper.get("params") or {}).items()]
+        try:
+            twice = self.repeated_value(params + list(config.hydra.overrides.task))
+        except Exception:  # noqa: BLE001 - the sweeper reports overrides it cannot parse
+            twice = None
+        if twice is not None:
+            _refuse(twice, 2)
+        subdir = config.hydra.get("output_subdir")
+        if subdir != ".hydra":  # a sweep's jobs are found, counted and reported by it
+            _refuse(
+                f"hydra.output_subdir={subdir!r}: a sweep finds its jobs by their .hydra folder; "
+                "leave it .hydra",
+                2,
+            )
         try:
             _SWEEP_START.append(rundir.snapshot(folder, (sweep.STATE, "multirun.yaml")))
             self._lock = sweep.claim_sweep(folder, config.get("resume"))

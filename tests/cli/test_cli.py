@@ -410,6 +410,29 @@ def test_a_sweep_with_a_bad_value_is_refused_before_any_job(tmp_path):
     assert not list(sweep.glob("*/.hydra"))  # no job dir
 
 
+@pytest.mark.parametrize(
+    "swept,line",
+    [
+        (["seed=0,0"], "seed=0,0: sweeps 0 twice"),
+        (["seed=0,1,1", "gp.budget=20,30"], "seed=0,1,1: sweeps 1 twice"),
+        (["seed=0,1", "hydra.output_subdir=null"], "hydra.output_subdir=None: a sweep finds"),
+        (["seed=0,1", "hydra.output_subdir=cfg"], "hydra.output_subdir='cfg': a sweep finds"),
+    ],
+    ids=["one-key", "among-others", "output-subdir-null", "output-subdir-other"],
+)
+def test_a_sweep_that_lists_a_value_twice_is_refused(tmp_path, swept, line):
+    """One job run twice would count as two samples in the report, and jobs without their
+    .hydra folder are not found: refused before any job, one line naming the override, exit
+    2, and no sweep dir made."""
+    sweep = tmp_path / "sweep"
+    proc = cli(tmp_path, "-m", "controller=nominal", "sim.T=0.05", *swept, "figures=false",
+               f"hydra.sweep.dir={sweep}", timeout=120)  # fmt: skip
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"flockgp: error: {line}"), lines
+    assert not sweep.exists()
+
+
 # ------------------------------------------------------------------ first contact
 @pytest.mark.slow
 def test_a_run_says_what_it_does_and_where(tmp_path):
@@ -588,6 +611,7 @@ def test_a_crashing_job_is_recorded_and_the_sweep_goes_on(tmp_path):
         "-m",
         f"controller.prior=none,{crash},oracle",
         "controller=nominal",
+        "compare=[]",  # a prior makes the main controller another law than the nominal preset
         "sim.T=0.2",
         "figures=false",
         f"hydra.sweep.dir={sweep}",

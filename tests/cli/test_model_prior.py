@@ -43,7 +43,13 @@ def _posterior_mean(model, q, v):
 
 
 def test_a_nominal_run_with_the_model_as_prior(run_a, tmp_path):
-    args = ["graph=triangle", "controller=nominal", f"controller.prior={run_a}", "sim.T=0.3"]
+    args = [
+        "graph=triangle",
+        "controller=nominal",
+        f"controller.prior={run_a}",
+        "sim.T=0.3",
+        "controller.name=model_prior",
+    ]  # fmt: skip (the nominal preset runs beside it)
     proc, out = run_in(tmp_path, *args, "figures=false", timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert not (out / "model.pt").exists()  # no learner: no model of its own

@@ -252,6 +252,16 @@ def test_thread_count_is_applied_and_recorded():
         torch.set_num_threads(before)
 
 
+@pytest.mark.parametrize(("every", "said"), [(1000, True), (200, True), (100, False)])
+def test_a_run_of_two_records_is_said(caplog, every, said):
+    """200 steps recorded every 200 or more keep the initial and the final state only, which
+    the metrics then read: said; every 100 (three records) is not."""
+    overrides = ["controller=nominal", "compare=[]", "sim.T=0.2", f"sim.record_every={every}"]
+    with caplog.at_level("WARNING", logger="flockgp"):
+        run_variants(compose(overrides))
+    assert (f"sim.record_every={every} leaves 2 records" in caplog.text) == said
+
+
 def test_sampling_faster_than_the_step_is_said(caplog):
     with caplog.at_level("WARNING", logger="flockgp"):
         run_variants(compose(["graph=triangle", "sim.T=0.1", "gp.schedule.sample_every=1e-4"]))

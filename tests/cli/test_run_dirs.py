@@ -364,8 +364,9 @@ def test_a_job_refused_before_its_claim_counts_as_this_sweeps(tmp_path):
     """An interpolation that cannot resolve fails before the job records its identity: the
     job is still this sweep's (invalid), never an earlier sweep's stale one."""
     out = tmp_path / "sw"
-    proc = sweep(tmp_path, out, "controller.name=a,${nosuch}")
+    # compare=[]: the nominal law renamed beside the nominal preset would run it twice
+    proc = sweep(tmp_path, out, "controller.name=a,${nosuch}", "compare=[]")
     assert proc.returncode == 2, proc.stderr
     assert count_line(proc) == f"flockgp: sweep {out}: 1 invalid, 1 ok (invalid: jobs 1)"
-    again = sweep(tmp_path, out, "controller.name=a,b", "resume=true")
+    again = sweep(tmp_path, out, "controller.name=a,b", "compare=[]", "resume=true")
     assert again.returncode == 0 and count_line(again) == f"flockgp: sweep {out}: 2 ok"

@@ -161,16 +161,25 @@ def read_record(folder) -> dict | None:
 
 
 def earlier_artifacts(folder) -> list[str]:
-    """The run artifacts (:data:`ARTIFACTS`) that ``folder`` holds.
+    """The run artifacts (:data:`ARTIFACTS`) that ``folder`` holds, and their killed writes.
+
+    A killed write is the temporary file (``.<artifact>.<random>.tmp``,
+    :func:`flockgp.files.atomic_write`) that a run killed while writing left.
 
     Args:
         folder: a run dir.
 
     Returns:
-        list: their names, in :data:`ARTIFACTS` order.
+        list: their names, in :data:`ARTIFACTS` order, then the temporary files, sorted.
     """
     folder = Path(folder)
-    return [name for name in ARTIFACTS if (folder / name).exists()]
+    names = [name for name in ARTIFACTS if (folder / name).exists()]
+    left = [
+        p.name
+        for p in folder.glob(".*.tmp")
+        if any(p.name.startswith(f".{name}.") for name in ARTIFACTS)
+    ]
+    return names + sorted(left)
 
 
 #: the statuses of a run that ended by itself (an interrupted one did not: it runs again)
@@ -182,7 +191,14 @@ def _finished(folder: Path) -> dict | None:
         metrics = json.loads((folder / "metrics.json").read_text())
     except (OSError, ValueError):
         return None
-    return metrics if isinstance(metrics, dict) and metrics.get("status") in FINISHED else None
+    if not isinstance(metrics, dict) or metrics.get("status") not in FINISHED:
+        return None
+    others = metrics.get("compare") or {}  # a variant interrupted after the main one finished
+    if not isinstance(others, dict) or any(
+        not isinstance(v, dict) or v.get("status") not in FINISHED for v in others.values()
+    ):
+        return None
+    return metrics
 
 
 def job_dirs(sweep_dir) -> list[Path]:
@@ -286,6 +302,13 @@ def claim(
     moved, same = None, False
     if found:
         same = record is not None and record["identity"] == ident
+        if sweep is not None and not same and record is not None and record.get("sweep") == sweep:
+            raise RunDirError(
+                "hydra.sweep.subdir",
+                str(out),
+                "holds another job of this sweep: the subdir must tell the jobs apart (as the "
+                "default ${hydra.job.num} does)",
+            )
         metrics = _finished(out) if same else None
         if resume and metrics is not None:
             if sweep is not None:

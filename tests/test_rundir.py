@@ -142,6 +142,22 @@ def test_a_sweeps_job_of_another_config_is_moved_aside(tmp_path, resume):
     assert rundir.read_record(job)["sweep"] == "new" and not (job / "metrics.json").exists()
 
 
+def test_a_dir_shared_by_two_jobs_of_one_sweep_is_refused(tmp_path):
+    """A hydra.sweep.subdir that does not tell the jobs apart: the second job of the sweep
+    finds the first's files under the same sweep id, and is refused; the first's stay."""
+    job = tmp_path / "same"
+    job.mkdir()
+    _earlier(job, overrides=["gp.budget=20"], sweep="this")
+    with pytest.raises(rundir.RunDirError, match="holds another job of this sweep") as info:
+        rundir.claim(
+            job, _with(CONFIG, "gp.budget", 50), ["gp.budget=50"], resume=False, key="k",
+            sweep="this", stale_root=tmp_path / rundir.STALE,
+        )  # fmt: skip
+    assert info.value.param == "hydra.sweep.subdir"
+    assert json.loads((job / "metrics.json").read_text())["x"] == 1.5
+    assert rundir.read_record(job)["overrides"] == ["gp.budget=20"]
+
+
 @pytest.mark.parametrize(
     "artifact", sorted({*rundir.ARTIFACTS, "animation.gif", "animation.mp4"} - {rundir.RECORD})
 )  # the animations named: viz.animate writes them beside the run's files
@@ -224,11 +240,45 @@ def test_a_locked_dir_is_refused_to_another_writer(tmp_path):
     assert sorted(os.listdir(tmp_path / "sweep")) == []  # no lock file left
 
 
-def test_an_interrupted_run_is_not_finished(tmp_path):
+@pytest.mark.parametrize(
+    "metrics",
+    [
+        {"status": "interrupted"},
+        {"status": "ok", "compare": {"nominal": {"status": "interrupted"}}},  # in its variant
+        {"status": "ok", "compare": {"known": {"status": "ok"}, "nominal": {}}},
+        {"status": "ok", "compare": ["nominal"]},
+    ],
+    ids=["main", "compare-variant", "compare-variant-without-status", "compare-not-a-dict"],
+)
+def test_an_interrupted_run_is_not_finished(tmp_path, metrics):
+    """An interruption in the main run or in any compare variant leaves the run unfinished:
+    resume runs it again."""
     _earlier(tmp_path, metrics=False)
-    write_json(tmp_path / "metrics.json", {"controller": "learning", "status": "interrupted"})
+    write_json(tmp_path / "metrics.json", {"controller": "learning", **metrics})
     got = rundir.claim(tmp_path, CONFIG, [], resume=True, key="k")
     assert got.metrics is None and (got.moved / "metrics.json").exists()  # it runs again
+
+
+def test_a_killed_writes_temporary_file_is_moved_aside_on_resume(tmp_path):
+    """A job killed while writing its trajectory left ``.trajectory.npz.<random>.tmp`` and no
+    metrics.json: it is an earlier, unfinished run, and its leftover moves aside with it."""
+    _earlier(tmp_path, metrics=False)
+    left = tmp_path / ".trajectory.npz.ab12cd.tmp"
+    left.write_bytes(b"half")
+    (tmp_path / ".user-notes.tmp").write_bytes(b"mine")  # not an artifact's: left alone
+    assert ".trajectory.npz.ab12cd.tmp" in rundir.earlier_artifacts(tmp_path)
+    got = rundir.claim(tmp_path, CONFIG, [], resume=True, key="k")
+    assert got.metrics is None and got.unfinished
+    assert not left.exists() and (got.moved / left.name).read_bytes() == b"half"
+    assert (tmp_path / ".user-notes.tmp").exists()
+
+
+def test_a_run_whose_variants_all_finished_is_finished(tmp_path):
+    _earlier(tmp_path, metrics=False)
+    done = {"status": "ok", "compare": {"nominal": {"status": "diverged"}}}
+    write_json(tmp_path / "metrics.json", {"controller": "learning", **done})
+    got = rundir.claim(tmp_path, CONFIG, [], resume=True, key="k")
+    assert got.metrics is not None and got.metrics["compare"]["nominal"]["status"] == "diverged"
 
 
 # ------------------------------------------------------------------ job dirs

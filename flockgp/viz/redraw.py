@@ -64,7 +64,9 @@ def redraw(
             None.
 
     Returns:
-        The files written.
+        The files written. In an ``out`` other than ``run_dir`` (and not a run's own dir), the
+        figures and animation that an earlier redraw left there and this one did not write
+        are removed.
 
     Raises:
         ParameterError: ``out``, for a path that exists and is not a directory (and
@@ -108,7 +110,28 @@ def redraw(
         from flockgp.viz.animation import write_run_animation
 
         wrote([write_run_animation(out, results, viz, titles)])
+    if out.resolve() != run_dir.resolve():
+        _remove_stale(out, written)
     return written
+
+
+def _remove_stale(out: Path, written: list[Path]) -> None:
+    """Remove the figures and the animation in ``out`` that this redraw did not write: an
+    earlier redraw's, of another run, into the same ``--out``. Only in the folders a redraw
+    writes, and nothing in a run's own dir (its metrics.json there)."""
+    if (out / "metrics.json").exists():
+        return
+    keep = {p.resolve() for p in written}
+    figures = [out / "figures", *sorted(out.glob("compare/*/figures"))]
+    stale = [p for f in figures for p in f.glob("*") if p.suffix in {".png", ".pdf", ".svg"}]
+    stale += [out / "animation.gif", out / "animation.mp4"]
+    for path in stale:
+        if path.is_file() and path.resolve() not in keep:
+            path.unlink()
+    for folder in figures[1:]:  # a variant this run does not have: its folders, now empty
+        for empty in (folder, folder.parent, folder.parent.parent):
+            if empty.is_dir() and not any(empty.iterdir()):
+                empty.rmdir()
 
 
 def _parser() -> argparse.ArgumentParser:

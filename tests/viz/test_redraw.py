@@ -63,6 +63,21 @@ def test_redrawn_figures_are_the_runs(run_dir, tmp_path, capsys):
         assert a.shape == b.shape and np.array_equal(a, b), rel
 
 
+@pytest.mark.slow
+def test_an_out_reused_for_another_run_keeps_only_that_runs_figures(run_dir, tmp_path):
+    """The learning run with its variants, then its nominal variant alone, into one --out:
+    the bound, forces and comparison figures of the first are gone, the second's are there."""
+    out = tmp_path / "out"
+    assert redraw.main([str(run_dir), "--out", str(out), "--animate"]) == 0
+    assert (out / "figures" / "bound.png").exists() and (out / "animation.gif").exists()
+    nominal = run_dir / "compare" / "nominal"
+    assert redraw.main([str(nominal), "--out", str(out)]) == 0
+    assert _files(out, "png") == _files(nominal, "png")  # the nominal run's figures alone
+    assert not (out / "compare").exists() and not (out / "animation.gif").exists()
+    assert redraw.main([str(nominal), "--out", str(run_dir)]) == 0  # a run's dir: kept
+    assert (run_dir / "figures" / "bound.png").exists()
+
+
 @pytest.mark.parametrize("fmt", ["svg"])
 def test_format_and_no_figures(run_dir, tmp_path, fmt):
     """--format: the same figures as vector files; the main run alone, for speed (its copy's

@@ -85,7 +85,7 @@ def gpu_tests(device: str) -> Row:
 def run(size: str, device: str) -> list[Row]:
     """The three steps at ``size`` on ``device`` (the B = 1024 run also on the CPU)."""
     rows = [gpu_tests(device)]
-    batch, steps = pick(size, (8, 40), (1024, 200), (1024, 1000))
+    batch, steps = pick(size, (8, 60), (1024, 200), (1024, 1000))  # tiny: a switch at 50 ms
     here = spawn("gpu_check", "tetra", device, 4, batch, steps)
     cpu = spawn("gpu_check", "tetra", "cpu", 4, batch, steps)
     case = f"tetra learning, B = {batch}, {steps} steps, exact GP"
@@ -95,7 +95,7 @@ def run(size: str, device: str) -> list[Row]:
                     notes=f"wall {here['wall_s']:.1f} s ({device}) and {cpu['wall_s']:.1f} s "
                     f"(CPU), fits {here['fit_time_s']:.1f} s and {cpu['fit_time_s']:.1f} s",
                     extra={"device": here, "cpu": cpu}))  # fmt: skip
-    n, steps = pick(size, (50, 40), (10_000, 100), (10_000, 1000))
+    n, steps = pick(size, (50, 60), (10_000, 100), (10_000, 1000))
     big = spawn("gpu_check", "henneberg", device, n, 1, steps)
     case = f"learning run, n = {n} (3D), SGPR, {steps} steps, on {device}"
     rows.append(Row("gpu", f"{case}: wall time", "s", big["wall_s"], False,

@@ -20,10 +20,12 @@ def test_the_cpu_dry_run_writes_every_row(tmp_path):
     assert rows["tests/test_gpu.py"]["met"] is True
     (tetra,) = [r for c, r in rows.items() if c.startswith("tetra learning")]
     for run in (tetra["extra"]["device"], tetra["extra"]["cpu"]):
-        assert run["status"] == "ok" and run["agents"] == 4 * 8 and run["steps"] == 40
-        assert run["agent_steps_per_s"] == pytest.approx(4 * 8 * 40 / run["loop_s"])
+        assert run["status"] == "ok" and run["agents"] == 4 * 8 and run["steps"] == 60
+        assert run["agent_steps_per_s"] == pytest.approx(4 * 8 * 60 / run["loop_s"])
+        assert run["fits"] >= 1  # the GPs were fitted: the dry run takes the GP path
     (big,) = [r for c, r in rows.items() if c.startswith("learning run, n = 50")]
     assert big["extra"]["status"] == "ok" and big["extra"]["peak_device_mib"] is None
+    assert big["extra"]["fits"] >= 1
     text = (tmp_path / "gpu.md").read_text()
     assert text.count("\n| gpu |") == len(report["rows"]) == 3
 

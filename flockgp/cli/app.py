@@ -591,12 +591,17 @@ REQUIRED_GROUPS = frozenset(
     if prefix + f.name in GROUPS and f.default == MISSING
 )
 DROP_WHY = "a run needs one: name one of its options (python -m flockgp.run --help lists them)"
+#: the run's own keys (:class:`configs.RunConf`'s fields that are no config group): every run
+#: reads them, so ``~<key>`` is refused, as OmegaConf refuses ``~sim.T`` in a typed node
+RUN_KEYS = frozenset(f.name for f in dataclasses.fields(configs.RunConf) if f.name not in GROUPS)
+KEY_DROP_WHY = "is a key of every run and cannot be dropped: set it instead (--help lists them)"
 GROUP_WHY = "choose one option of the group (python -m flockgp.run --help lists them)"
 
 
 def _check_groups(overrides) -> None:
-    """Refuse a group given no option name (``gp=[]``, ``gp=true``) or a group every run needs
-    dropped (``~disturbance``, where OmegaConf's message would name no override).
+    """Refuse a group given no option name (``gp=[]``, ``gp=true``), a group every run needs
+    dropped (``~disturbance``, where OmegaConf's message would name no override), or one of
+    the run's own keys dropped (``~figures``, :data:`RUN_KEYS`).
 
     Raises:
         ConfigError: naming the group.
@@ -607,6 +612,10 @@ def _check_groups(overrides) -> None:
     dropped = _dropped(overrides)
     if dropped is not None:
         raise ConfigError(dropped, None, DROP_WHY)
+    for o in overrides:  # `~figures`, `~compare=[nominal]`: read later, where the run fails
+        key = o.partition("=")[0]
+        if key.startswith("~") and key[1:] in RUN_KEYS:
+            raise ConfigError(key[1:], None, KEY_DROP_WHY)
 
 
 def _dropped(overrides, any_option: bool = True) -> str | None:

@@ -57,6 +57,10 @@ def load_npz(path: Path) -> dict:
      ("~graph", "graph=None: a run needs one"), ("~gp", "gp=None: a run needs one"),
      ("~gp/model", "gp/model=None: a run needs one"), ("~bound", None), ("~bound=null", None),
      ("~disturbance=six", "Could not delete 'disturbance=six'. No match in the defaults list"),
+     ("~settle_tol", "settle_tol=None: is a key of every run and cannot be dropped"),
+     ("~objective=lyapunov_normalized_final",
+      "objective=None: is a key of every run and cannot be dropped"),
+     ("~seed", "seed=None: is a key of every run and cannot be dropped"),
      ("gp/model=null", "gp/model='null': Config group override must be a string or a list. "
       "Got NoneType (name an option)"),
      ("disturbance=null", "disturbance='null': Config group override must be a string or a list. "
@@ -65,8 +69,9 @@ def load_npz(path: Path) -> dict:
       "NoneType (name an option; ~bound drops it)")],
 )  # fmt: skip
 def test_a_group_a_run_needs_is_not_dropped(tmp_path, override, line):
-    """``~<group>`` of a group every run needs is refused in one line naming it; ``~bound``
-    (an optional part) runs; a null given to a group offers ``~<group>`` only where dropping
+    """``~<group>`` of a group every run needs, or one of the run's own keys (``~seed``;
+    ``~figures`` failed only after the run), is refused in one line naming it; ``~bound`` (an
+    optional part) runs; a null given to a group offers ``~<group>`` only where dropping
     it runs."""
     proc, out = run_in(tmp_path, override, "sim.T=0.05", "figures=false", "compare=[]")
     if line is None:

@@ -210,7 +210,9 @@ def test_an_unknown_key_shows_its_value():
     ("overrides", "line"),
     [(["~disturbance"], "disturbance=None: a run needs one"),
      (["~gp/data"], "gp/data=None: a run needs one"),
-     (["gp=true"], "gp='true': choose one option of the group")],
+     (["gp=true"], "gp='true': choose one option of the group"),
+     (["~threads"], "threads=None: is a key of every run and cannot be dropped"),
+     (["~compare=[nominal]"], "compare=None: is a key of every run and cannot be dropped")],
 )  # fmt: skip
 def test_the_python_run_refuses_a_group_without_an_option_as_the_cli(overrides, line):
     """flockgp.run.run: a group dropped that every run needs, or given no option name, is a

@@ -40,6 +40,7 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import (
     ConfigAttributeError,
     ConfigKeyError,
+    InterpolationResolutionError,
     OmegaConfBaseException,
 )
 
@@ -70,12 +71,23 @@ from flockgp.metrics import summary
 from flockgp.simulate import SimConfig, simulate
 from flockgp.study import report, sweep
 
+
+def task_overrides(hc) -> list[str]:
+    """The job's overrides (``hydra.overrides.task``), their interpolations resolved, or as the
+    user wrote them where one does not resolve (``seed=${oops}``: iterating the ListConfig
+    would raise, before the run could name the override at fault)."""
+    try:
+        return [str(o) for o in hc.overrides.task]
+    except OmegaConfBaseException:
+        return [str(o) for o in OmegaConf.to_container(hc.overrides.task, resolve=False)]
+
+
 # a run dir's name: its overrides, shortened (conf/config.yaml's hydra.run.dir)
 if not OmegaConf.has_resolver("flockgp_tag"):
     OmegaConf.register_new_resolver(
         "flockgp_tag",
         lambda: run_tag(
-            HydraConfig.get().overrides.task,
+            task_overrides(HydraConfig.get()),
             named=[str(HydraConfig.get().runtime.choices.get(g)) for g in ("graph", "controller")],
         ),
         use_cache=False,
@@ -482,10 +494,10 @@ def _app(cfg: DictConfig) -> float:
     snap = None if multirun else callbacks.snapshot_of(out)
     try:
         with config_group(None):  # resume=true: a finished job of this config returns
-            _check_groups(hc.overrides.task)  # before anything runs
+            _check_groups(task_overrides(hc))  # before anything runs
             config = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
             sweep_dir = Path(str(hc.sweep.dir)) if multirun else None
-            stored = sweep.start_job(out, cfg, config, list(hc.overrides.task), sweep_dir)
+            stored = sweep.start_job(out, cfg, config, task_overrides(hc), sweep_dir)
         if stored is not None:
             if snap is not None:  # Hydra rewrote .hydra/ for a run that does not happen
                 rundir.restore(snap, logs=False)
@@ -496,6 +508,7 @@ def _app(cfg: DictConfig) -> float:
             metrics = run_config(cfg, out)
     except (ConfigError, OmegaConfBaseException, HydraException) as exc:
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        msg = _interpolation_error(exc, task_overrides(hc)) or msg  # named by its override
         print(f"flockgp: error: {msg}", file=sys.stderr)
         if not multirun:
             if snap is not None:
@@ -543,7 +556,7 @@ def _job_record(out: Path, status: str, error: str) -> None:
     sweep where it stopped before its claim, where the disk still allows."""
     hc = HydraConfig.get()
     try:
-        rundir.mark_job(out, list(hc.overrides.task), report.sweep_id(str(hc.sweep.dir)))
+        rundir.mark_job(out, task_overrides(hc), report.sweep_id(str(hc.sweep.dir)))
         write_json(out / "error.json", {"status": status, "error": error})
     except OSError:
         pass
@@ -658,6 +671,9 @@ def composition_error(exc: BaseException, overrides=()) -> tuple[str, int]:
     if dropped is not None:  # Hydra's own message; `~graph`: Hydra's is about what needed it
         return str(ConfigError(dropped, None, DROP_WHY)), 2
     head = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    interpolation = _interpolation_error(exc, overrides)
+    if interpolation is not None:
+        return interpolation, 2
     cause = exc.__cause__
     while cause is not None and not isinstance(cause, OmegaConfBaseException):
         cause = cause.__cause__
@@ -692,6 +708,31 @@ def composition_error(exc: BaseException, overrides=()) -> tuple[str, int]:
     else:
         value = ""
     return f"{key or head}{value}: {why}", 2
+
+
+def _interpolation_error(exc: BaseException, overrides) -> str | None:
+    """The line of an interpolation that does not resolve (``seed=${oops}``), naming the
+    override that holds it; OmegaConf names the key that read it (``gp.seed``, through the
+    configs' ``${seed}``), which the user did not write. None for another error.
+
+    Args:
+        exc: the exception of the composition or of the config's resolution.
+        overrides: the command line's overrides.
+    """
+    err = exc
+    while err is not None and not isinstance(err, InterpolationResolutionError):
+        err = err.__cause__
+    if err is None:
+        return None
+    why = str(getattr(err, "msg", "") or err).strip().splitlines()[0]
+    named = re.search(r"'([^']+)'", why)
+    held = [o for o in overrides if "=" in o and "${" in o.partition("=")[2]]
+    mention = [o for o in held if named and named.group(1) in o.partition("=")[2]]
+    if mention or held:
+        key, _, value = (mention or held)[-1].partition("=")
+        return f"{key.lstrip('+~')}={value!r}: {why}"
+    key = re.sub(r"\[(\d+)\]", r".\1", str(getattr(err, "full_key", "") or ""))
+    return f"{key}: {why}" if key else why
 
 
 def _terminated(signum, frame):

@@ -18,6 +18,7 @@ from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.experimental.callback import Callback
+from omegaconf import OmegaConf
 
 from flockgp import rundir
 from flockgp.study import sweep
@@ -141,7 +142,8 @@ class SweepSummary(sweep.SweepProgress, Callback):
         folder = Path(str(config.hydra.sweep.dir)).absolute()
         params = [f"{k}={v}" for k, v in (config.hydra.sweeper.get("params") or {}).items()]
         try:
-            twice = self.repeated_value(params + list(config.hydra.overrides.task))
+            task = OmegaConf.to_container(config.hydra.overrides.task, resolve=False)
+            twice = self.repeated_value(params + [str(o) for o in task])  # as written
         except Exception:  # noqa: BLE001 - the sweeper reports overrides it cannot parse
             twice = None
         if twice is not None:

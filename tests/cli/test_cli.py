@@ -83,6 +83,24 @@ def test_a_group_a_run_needs_is_not_dropped(tmp_path, override, line):
     assert not out.exists()
 
 
+@pytest.mark.parametrize(
+    ("override", "line"),
+    [("seed=${oops}", "seed='${oops}': Interpolation key 'oops' not found"),
+     ("sim.dt=${sim.nope}", "sim.dt='${sim.nope}': Interpolation key 'sim.nope' not found"),
+     ("gp.budget=${oc.env:FLOCKGP_UNSET_VARIABLE}",
+      "gp.budget='${oc.env:FLOCKGP_UNSET_VARIABLE}': KeyError raised while resolving")],
+)  # fmt: skip
+def test_an_interpolation_that_does_not_resolve_names_its_override(tmp_path, override, line):
+    """An override whose interpolation does not resolve is refused in one line naming that
+    override (OmegaConf names the key that read it: ``gp.seed`` for ``seed``), and no run dir
+    is left."""
+    proc, out = run_in(tmp_path, override, "sim.T=0.05", "figures=false", "compare=[]")
+    err = proc.stderr.strip()
+    assert proc.returncode == 2 and len(err.splitlines()) == 1, err
+    assert err.startswith(f"flockgp: error: {line}"), err
+    assert not out.exists()
+
+
 @pytest.mark.parametrize(("dropped", "ok"), [("~bound", True), ("~disturbance", False)])
 def test_a_sweep_drops_an_optional_group_from_every_job(tmp_path, dropped, ok):
     """In a sweep (whose jobs' overrides read ``~bound=null``) ``~bound`` runs every job, and

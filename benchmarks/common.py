@@ -141,8 +141,23 @@ def spawn(module: str, *args) -> dict:
 
 
 def peak_rss_mib() -> float:
-    """This process's peak resident memory so far, in MiB (Linux reports KiB)."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    """This process's own peak resident memory so far, in MiB.
+
+    Linux's high-water mark of the process's address space (``VmHWM`` in /proc/self/status),
+    which starts afresh at exec. Not ``getrusage``'s ``ru_maxrss``: Linux carries it across
+    exec from the forking process, so that a point spawned by a runner that once held 5 GB
+    reported 5 GB whatever its own peak (``tests/benchmarks/test_common.py``). Where there is
+    no /proc (macOS), ``ru_maxrss`` (bytes there), which may include the parent's.
+    """
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0  # kB
+    except OSError:
+        pass
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / 2**20 if sys.platform == "darwin" else peak / 1024.0
 
 
 def fmt(value: float | None) -> str:

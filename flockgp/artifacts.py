@@ -222,7 +222,9 @@ def save_figures(folder, figures: dict, fmt: FigureFormat = FigureFormat.png, dp
     ext = FigureFormat(fmt).value
     return [
         atomic_write(
-            Path(folder) / f"{name}.{ext}", lambda tmp, f=fig: f.savefig(tmp, format=ext, dpi=dpi)
+            Path(folder) / f"{name}.{ext}",
+            # tight: a 3D axes' labels lie outside what the constrained layout reserves
+            lambda tmp, f=fig: f.savefig(tmp, format=ext, dpi=dpi, bbox_inches="tight"),
         )
         for name, fig in figures.items()
     ]

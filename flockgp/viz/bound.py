@@ -108,7 +108,7 @@ def bound_figure(
         ax.axvline(t_switch, color="0.5", lw=0.8, label=f"last data switch, {t_switch:.3g} s")
     ax.set_yscale("log")
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("|(e, delta)|")
+    ax.set_ylabel("|(e, delta)|  (e in length^2, delta in length/s)")
     head = (
         "|(e, delta)| against the paper's b (solid), its gain-aware radius (dashed)\n"
         "and the bound proven for law (17) (dash-dot); dotted: T_epsilon; holds / FAILS:\n"

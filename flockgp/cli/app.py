@@ -666,7 +666,7 @@ def composition_error(exc: BaseException, overrides=()) -> tuple[str, int]:
             its node's is found (Hydra's error does not carry it).
     """
     if isinstance(exc, MissingConfigException):
-        return str(exc).strip(), 1
+        return _missing_config(exc), 1
     dropped = _dropped(overrides, any_option=False)  # `~graph=six` that matches no choice:
     if dropped is not None:  # Hydra's own message; `~graph`: Hydra's is about what needed it
         return str(ConfigError(dropped, None, DROP_WHY)), 2
@@ -708,6 +708,35 @@ def composition_error(exc: BaseException, overrides=()) -> tuple[str, int]:
     else:
         value = ""
     return f"{key or head}{value}: {why}", 2
+
+
+#: the extra that installs the Hydra plugin of each packaged launcher and sweeper preset
+PLUGIN_EXTRAS = {
+    "joblib": "cluster",
+    "submitit_local": "cluster",
+    "submitit_slurm": "cluster",
+    "ray": "ray",
+    "optuna": "optuna",
+}
+
+
+def _missing_config(exc: MissingConfigException) -> str:
+    """One line for a config Hydra cannot find: an unknown option of a group, named with the
+    group's options (Hydra's message takes a line for each, and its search path), or a
+    launcher or sweeper preset whose Hydra plugin is not installed, with the extra that
+    installs it."""
+    head = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    group, _, name = str(getattr(exc, "missing_cfg_file", "") or "").rpartition("/")
+    options = getattr(exc, "options", None)
+    if group and options is not None and "Could not find" in head:
+        return f"{group}={name!r}: not an option of {group}; its options: {', '.join(options)}"
+    plugin = re.search(r"Could not load 'hydra/(?:launcher|sweeper)/(\w+)'", head)
+    if plugin and plugin.group(1) in PLUGIN_EXTRAS:
+        extra = PLUGIN_EXTRAS[plugin.group(1)]
+        return (
+            f"{head} Hydra's {plugin.group(1)} plugin is not installed: pip install -e '.[{extra}]'"
+        )
+    return head
 
 
 def _interpolation_error(exc: BaseException, overrides) -> str | None:

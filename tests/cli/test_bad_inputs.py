@@ -120,7 +120,8 @@ CASES += [
         (["graph.shape=null", "graph.distances=[300,0,300]"], "graph.distances"),
         (["graph.shape=null", "graph.distances=[300,x,300]"], "graph.distances.1"),
         (["graph.shape=null"], "graph.distances"),
-        (["graph.dim=4"], "graph.q0"),
+        (["graph.dim=4"], "graph.dim"),
+        (["graph.dim=3"], "graph.dim"),
     ]
 ]
 CASES += [pytest.param(["compare=[bogus]"], "compare", id="compare-bogus"),
@@ -248,7 +249,7 @@ def test_bad_input_is_refused_naming_its_key(overrides, key):
     assert got.code == 2, got
 
 
-#: an unknown option of a group: Hydra's own message, which lists the group's options (exit 1)
+#: an unknown option of a group: one line that lists the group's options (exit 1)
 GROUP_OPTIONS = [("kernel=foo", "kernel"), ("gp/model=vfe", "gp/model"), ("gp=exactt", "gp"),
                  ("gp/data=fifo", "gp/data"), ("graph=nope", "graph")]  # fmt: skip
 
@@ -262,11 +263,26 @@ def test_an_unknown_group_option_lists_the_options(override, group):
     with pytest.raises(HydraException) as info:
         compose([override])
     text, _ = composition_error(info.value)
-    assert f"Could not find '{group}/{override.split('=')[1]}'" in text
-    listed = set(
-        text.split(f"Available options in '{group}':")[1].split("Config search")[0].split()
-    )
+    head = f"{group}={override.split('=')[1]!r}: not an option of {group}; its options: "
+    assert text.startswith(head) and len(text.splitlines()) == 1, text
+    listed = set(text.removeprefix(head).split(", "))
     assert listed == {p.stem for p in (CONF / group).glob("*.yaml")}  # options, no schemas
+
+
+@pytest.mark.parametrize(("plugin", "extra"), [("joblib", "cluster"), ("ray", "ray"),
+                                               ("submitit_slurm", "cluster")])  # fmt: skip
+def test_a_launcher_without_its_plugin_names_the_extra(plugin, extra):
+    """A packaged launcher preset whose Hydra plugin is not installed (Hydra: "Could not
+    load") says which extra installs it, in one line."""
+    from hydra.errors import MissingConfigException
+
+    exc = MissingConfigException(
+        f"In 'hydra/launcher/x': Could not load 'hydra/launcher/{plugin}'.",
+        missing_cfg_file=f"hydra/launcher/{plugin}",
+    )
+    text, code = composition_error(exc)
+    assert code == 1 and len(text.splitlines()) == 1, text
+    assert text.endswith(f"plugin is not installed: pip install -e '.[{extra}]'"), text
 
 
 @pytest.mark.parametrize("override", ["experiment=tetra_units", "kernel=foo"])
@@ -284,7 +300,9 @@ def test_an_unknown_group_option_exits_1_on_the_command_line(override, tmp_path)
     )
     group, name = override.split("=")
     assert proc.returncode == 1, proc.stderr
-    assert proc.stderr.startswith(f"flockgp: error: In 'config': Could not find '{group}/{name}'")
+    err = proc.stderr.strip()
+    assert err.startswith(f"flockgp: error: {group}={name!r}: not an option of {group}; its ")
+    assert len(err.splitlines()) == 1, err
     assert "Traceback" not in proc.stderr and not (tmp_path / "run").exists()
 
 

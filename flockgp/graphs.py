@@ -201,7 +201,8 @@ def framework(
     Args:
         q0: initial positions, n rows of d numbers.
         edges: [i, j] pairs of 0-based agent indices.
-        dim: d (2 or 3), checked against q0's columns; None: q0's.
+        dim: d (2 or 3), checked against q0's columns (a mismatch is named ``dim``); None:
+            q0's.
         distances: one desired distance d_k per edge, or None.
         shape: the target shape, n rows of d numbers, or None.
         v0: initial velocities, n rows of d numbers; None: zeros.
@@ -217,8 +218,17 @@ def framework(
             both or neither of distances and shape, or a framework that fails
             :meth:`Framework.validate`.
     """
-    q0_t = _as_matrix("q0", q0, None, dim)
+    if dim is not None and dim not in (2, 3):
+        raise ParameterError("dim", dim, "must be 2 or 3")
+    q0_t = _as_matrix("q0", q0, None, None)
     n, d = q0_t.shape
+    if dim is not None and d != dim:
+        raise ParameterError(
+            "dim",
+            dim,
+            f"does not match q0, whose {n} rows have {d} coordinates: give q0 (and shape or "
+            f"distances, v0) in {dim}D, or dim={d}",
+        )
     if d not in (2, 3):
         raise ParameterError("dim", d, "must be 2 or 3")
     v0_t = torch.zeros_like(q0_t) if v0 is None else _as_matrix("v0", v0, n, d)

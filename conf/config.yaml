@@ -14,7 +14,7 @@ defaults:
   - experiment: null   # after _self_, so that a preset's top-level keys (compare) win
 
 seed: 0            # seeds the batch perturbations, measurement noise and GP initialisation
-progress: true     # a bar on a terminal; elsewhere (a log, a notebook, a cluster job) a line every 10%
+progress: true     # a bar on a terminal; elsewhere (a log, a notebook, a cluster job) a line every 10%, at most one every 5 s
 compare: [nominal] # presets of conf/controller/ run beside `controller` (the claim: learning vs nominal); [] runs it alone
 objective: lyapunov_normalized_final   # the metrics.json key that main() returns to sweepers
 settle_tol: 1.0e-3 # settling time: first time after which V/V(0) stays below this

@@ -12,6 +12,7 @@ import torch
 from benchmarks import gpu_check as gpu
 
 
+@pytest.mark.slow  # three learning runs in subprocesses
 def test_the_cpu_dry_run_writes_every_row(tmp_path):
     assert gpu.main(["--size", "tiny", "--device", "cpu", "--out", str(tmp_path)]) == 0
     report = json.loads((tmp_path / "gpu.json").read_text())

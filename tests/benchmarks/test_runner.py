@@ -59,6 +59,7 @@ def test_runner_writes_results_and_records_a_failure(tmp_path, monkeypatch, caps
     assert "| gp |" in md and "core: RuntimeError: boom" in md
 
 
+@pytest.mark.slow  # a learning run in a subprocess
 def test_big_learning_run_fits_and_reports_its_own_peak():
     """The tiny run reaches its first switch (a fit of every GP), in its own process."""
     (peak, wall) = big_learning.run("tiny")

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from _helpers import CONF, graph_values
 from _reference import disagreement_np, shape_error_np
+from _tiers import quick_sample
 from scipy.spatial.distance import pdist
 
 METRIC_KEYS = {
@@ -53,7 +54,7 @@ def load_npz(path: Path) -> dict:
 # ------------------------------------------------------------------ successful runs
 @pytest.mark.parametrize(
     ("override", "line"),
-    [("~disturbance", "disturbance=None: a run needs one"),
+    quick_sample([("~disturbance", "disturbance=None: a run needs one"),
      ("~graph", "graph=None: a run needs one"), ("~gp", "gp=None: a run needs one"),
      ("~gp/model", "gp/model=None: a run needs one"), ("~bound", None), ("~bound=null", None),
      ("~disturbance=six", "Could not delete 'disturbance=six'. No match in the defaults list"),
@@ -66,7 +67,7 @@ def load_npz(path: Path) -> dict:
      ("disturbance=null", "disturbance='null': Config group override must be a string or a list. "
       "Got NoneType (name an option)"),
      ("bound=null", "bound='null': Config group override must be a string or a list. Got "
-      "NoneType (name an option; ~bound drops it)")],
+      "NoneType (name an option; ~bound drops it)")], 5),
 )  # fmt: skip
 def test_a_group_a_run_needs_is_not_dropped(tmp_path, override, line):
     """``~<group>`` of a group every run needs, or one of the run's own keys (``~seed``;
@@ -85,10 +86,10 @@ def test_a_group_a_run_needs_is_not_dropped(tmp_path, override, line):
 
 @pytest.mark.parametrize(
     ("override", "line"),
-    [("seed=${oops}", "seed='${oops}': Interpolation key 'oops' not found"),
+    quick_sample([("seed=${oops}", "seed='${oops}': Interpolation key 'oops' not found"),
      ("sim.dt=${sim.nope}", "sim.dt='${sim.nope}': Interpolation key 'sim.nope' not found"),
      ("gp.budget=${oc.env:FLOCKGP_UNSET_VARIABLE}",
-      "gp.budget='${oc.env:FLOCKGP_UNSET_VARIABLE}': KeyError raised while resolving")],
+      "gp.budget='${oc.env:FLOCKGP_UNSET_VARIABLE}': KeyError raised while resolving")], 1),
 )  # fmt: skip
 def test_an_interpolation_that_does_not_resolve_names_its_override(tmp_path, override, line):
     """An override whose interpolation does not resolve is refused in one line naming that

@@ -221,6 +221,7 @@ def test_an_out_that_cannot_be_written_is_one_line_and_exit_4(run_dir, capsys):
     assert len(err) == 1 and err[0].startswith("flockgp.plot: error: /dev/null/x"), err
 
 
+@pytest.mark.slow  # a batched run and two redraws
 def test_the_figures_draw_the_member_asked_for(tmp_path):
     """A CLI run with viz.member=1 draws member 1 (its bands the batch's); flockgp.plot
     --member 1 redraws those pixels, and so does flockgp.plot alone (the run's member), where

@@ -201,8 +201,8 @@ def framework(
     Args:
         q0: initial positions, n rows of d numbers.
         edges: [i, j] pairs of 0-based agent indices.
-        dim: d (2 or 3), checked against q0's columns (a mismatch is named ``dim``); None:
-            q0's.
+        dim: d (2 or 3), checked against q0's columns (a mismatch is named ``q0``, the
+            message naming both); None: q0's.
         distances: one desired distance d_k per edge, or None.
         shape: the target shape, n rows of d numbers, or None.
         v0: initial velocities, n rows of d numbers; None: zeros.
@@ -224,9 +224,9 @@ def framework(
     n, d = q0_t.shape
     if dim is not None and d != dim:
         raise ParameterError(
-            "dim",
-            dim,
-            f"does not match q0, whose {n} rows have {d} coordinates: give q0 (and shape or "
+            "q0",
+            f"shape {tuple(q0_t.shape)}",
+            f"its {n} rows have {d} coordinates, but dim={dim}: give q0 (and shape or "
             f"distances, v0) in {dim}D, or dim={d}",
         )
     if d not in (2, 3):

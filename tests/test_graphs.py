@@ -358,8 +358,8 @@ def test_generic_rank_check_without_shape():
         ({"edges": [[0, 1, 2]]}, "edges"),
         ({"edges": [[0, 1.7], [1, 2], [0, 2]]}, "edges"),  # not an agent index
         ({"edges": [[0, "b"], [1, 2], [0, 2]]}, "edges"),
-        # dim 2 given, q0 in 3D: named dim (the message names q0's coordinates too)
-        ({"q0": [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [2.0, 0.0, 1.0]]}, "dim"),
+        # dim 2 given, q0 in 3D: named q0 (the message names dim too)
+        ({"q0": [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [2.0, 0.0, 1.0]]}, "q0"),
         ({"dim": 4}, "dim"),
         ({"q0": [[0.0, 0.0], [1.0, 1.0], [2.0]]}, "q0"),  # ragged
         ({"q0": [0.0, 1.0, 2.0]}, "q0"),

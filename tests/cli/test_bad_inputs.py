@@ -121,7 +121,7 @@ CASES += [
         (["graph.shape=null", "graph.distances=[300,x,300]"], "graph.distances.1"),
         (["graph.shape=null"], "graph.distances"),
         (["graph.dim=4"], "graph.dim"),
-        (["graph.dim=3"], "graph.dim"),
+        (["graph.dim=3"], "graph.q0"),
     ]
 ]
 CASES += [pytest.param(["compare=[bogus]"], "compare", id="compare-bogus"),

@@ -218,19 +218,18 @@ def framework(
             both or neither of distances and shape, or a framework that fails
             :meth:`Framework.validate`.
     """
-    if dim is not None and dim not in (2, 3):
-        raise ParameterError("dim", dim, "must be 2 or 3")
     q0_t = _as_matrix("q0", q0, None, None)
     n, d = q0_t.shape
-    if dim is not None and d != dim:
+    dim = d if dim is None else dim
+    if dim not in (2, 3):
+        raise ParameterError("dim", dim, "must be 2 or 3")
+    if d != dim:
         raise ParameterError(
             "q0",
             f"shape {tuple(q0_t.shape)}",
             f"its {n} rows have {d} coordinates, but dim={dim}: give q0 (and shape or "
             f"distances, v0) in {dim}D, or dim={d}",
         )
-    if d not in (2, 3):
-        raise ParameterError("dim", d, "must be 2 or 3")
     v0_t = torch.zeros_like(q0_t) if v0 is None else _as_matrix("v0", v0, n, d)
     e = edge_list(edges, n)
     edges_t = torch.from_numpy(e)

@@ -30,6 +30,7 @@ def test_a_forked_call_is_a_fresh_process(tmp_path, args):
     )
 
 
+@pytest.mark.slow
 def test_a_call_past_its_timeout_is_killed_and_raises(tmp_path):
     with pytest.raises(subprocess.TimeoutExpired):
         forkcli.cli(tmp_path, "sim.T=600", "figures=false", "~bound", timeout=3)

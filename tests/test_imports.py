@@ -97,7 +97,8 @@ def test_import_graph_has_no_cycles():
             visit(m, [])
 
 
-@pytest.mark.parametrize("backend", quick_sample(["svg", "pdf"], 1, single=True))
+@pytest.mark.slow  # every figure drawn in a fresh interpreter
+@pytest.mark.parametrize("backend", ["svg", "pdf"])
 def test_plots_leave_the_backend_alone(backend):
     """Importing flockgp.viz.figures and making every figure keeps the backend a notebook chose."""
     code = f"""

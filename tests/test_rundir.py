@@ -223,6 +223,7 @@ def test_restore_undoes_exactly_this_process(tmp_path, state):
 
 
 # ------------------------------------------------------------------ one writer
+@pytest.mark.slow  # two fresh interpreters
 def test_a_locked_dir_is_refused_to_another_writer(tmp_path):
     fd = rundir.lock(tmp_path / "sweep", "hydra.sweep.dir")
     code = (

@@ -285,7 +285,9 @@ def test_a_launcher_without_its_plugin_names_the_extra(plugin, extra):
     assert text.endswith(f"plugin is not installed: pip install -e '.[{extra}]'"), text
 
 
-@pytest.mark.parametrize("override", ["experiment=tetra_units", "kernel=foo"])
+@pytest.mark.parametrize(
+    "override", quick_sample(["kernel=foo", "experiment=tetra_units"], 1, single=True)
+)
 def test_an_unknown_group_option_exits_1_on_the_command_line(override, tmp_path):
     """Through main(): Hydra's MissingConfigException is an OSError too, and must not be read
     as a refused write (exit 4)."""

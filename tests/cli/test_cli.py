@@ -67,7 +67,7 @@ def load_npz(path: Path) -> dict:
      ("disturbance=null", "disturbance='null': Config group override must be a string or a list. "
       "Got NoneType (name an option)"),
      ("bound=null", "bound='null': Config group override must be a string or a list. Got "
-      "NoneType (name an option; ~bound drops it)")], 5),
+      "NoneType (name an option; ~bound drops it)")], 3),
 )  # fmt: skip
 def test_a_group_a_run_needs_is_not_dropped(tmp_path, override, line):
     """``~<group>`` of a group every run needs, or one of the run's own keys (``~seed``;
@@ -102,7 +102,10 @@ def test_an_interpolation_that_does_not_resolve_names_its_override(tmp_path, ove
     assert not out.exists()
 
 
-@pytest.mark.parametrize(("dropped", "ok"), [("~bound", True), ("~disturbance", False)])
+@pytest.mark.parametrize(
+    ("dropped", "ok"),
+    [pytest.param("~bound", True, marks=pytest.mark.slow), ("~disturbance", False)],
+)
 def test_a_sweep_drops_an_optional_group_from_every_job(tmp_path, dropped, ok):
     """In a sweep (whose jobs' overrides read ``~bound=null``) ``~bound`` runs every job, and
     ``~disturbance`` makes each job invalid with the one-line refusal, the sweep going on."""
@@ -117,6 +120,7 @@ def test_a_sweep_drops_an_optional_group_from_every_job(tmp_path, dropped, ok):
         assert proc.stderr.count("disturbance=None: a run needs one") == 2, proc.stderr
 
 
+@pytest.mark.slow
 def test_a_config_dir_option_named_none_is_that_option(tmp_path):
     """An option that a ``--config-dir`` adds under a null-like name (kernel/none.yaml) is
     that option, as Hydra composes it: the run's kernel is that file's."""
@@ -133,9 +137,10 @@ def test_a_config_dir_option_named_none_is_that_option(tmp_path):
 
 @pytest.mark.parametrize(
     ("override", "code", "disturbance"),
-    [("disturbance=none", 0, "none"), ("disturbance='tetra'", 0, "tetra"),
-     ('disturbance="none"', 0, "none"), ("disturbance=null", 2, None), ("gp=true", 2, None),
-     ("kernel=3", 2, None)],
+    [("disturbance=none", 0, "none"),
+     pytest.param("disturbance='tetra'", 0, "tetra", marks=pytest.mark.slow),  # runs: slow
+     pytest.param('disturbance="none"', 0, "none", marks=pytest.mark.slow),
+     ("disturbance=null", 2, None), ("gp=true", 2, None), ("kernel=3", 2, None)],
 )  # fmt: skip
 def test_a_group_option_named_like_a_null_is_that_option(tmp_path, override, code, disturbance):
     """``disturbance=none`` is the group's option (no unknown force) and runs, quoted or not,

@@ -42,6 +42,7 @@ def _posterior_mean(model, q, v):
         return model.frozen.mean(model.features(x)).transpose(0, 1)
 
 
+@pytest.mark.slow
 def test_a_nominal_run_with_the_model_as_prior(run_a, tmp_path):
     args = [
         "graph=triangle",

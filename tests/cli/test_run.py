@@ -159,6 +159,7 @@ def test_bad_values_name_their_config_key(overrides, key):
     assert got.key == key and got.line.startswith(f"{key}=") and got.code == 2, got
 
 
+@pytest.mark.slow
 def test_forced_cholesky_failure_exits_3_and_keeps_artifacts(tmp_path):
     """A numerical failure is not bad input: exit 3, artifacts, config and the error kept."""
     out = tmp_path / "run"

@@ -312,7 +312,7 @@ def test_a_key_in_some_jobs_only_is_not_same_in_every_job(sweep):
     assert "Same in every job: sim.T=2, compare=[nominal], gp/data=window." in md
 
 
-@pytest.mark.parametrize("figures", [True, False])
+@pytest.mark.parametrize("figures", [pytest.param(True, marks=pytest.mark.slow), False])
 def test_an_earlier_reports_figures_do_not_outlive_its_tables(sweep, figures):
     root, *_ = sweep
     first = {p.name for p in report.write(root, (*KEYS, "lyapunov_final")) if p.suffix == ".png"}

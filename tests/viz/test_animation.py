@@ -83,8 +83,9 @@ def test_gif_at_the_defaults_opens_and_stays_small(results, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["animation.gif"]  # no temporary left
 
 
-@pytest.mark.parametrize(("frames", "fps", "dpi", "view"), [(7, 5.0, 40, "follow"),
-                                                            (4, 10.0, 30, "shared")])  # fmt: skip
+@pytest.mark.parametrize(("frames", "fps", "dpi", "view"),
+                         [pytest.param(7, 5.0, 40, "follow", marks=pytest.mark.slow),
+                          (4, 10.0, 30, "shared")])  # fmt: skip
 def test_gif_follows_its_arguments(results, tmp_path, frames, fps, dpi, view):
     path = anim.animate(results, tmp_path / "a.gif", frames=frames, fps=fps, dpi=dpi, view=view)
     im, n = _frames(path)

@@ -94,6 +94,7 @@ def test_format_and_no_figures(run_dir, tmp_path, fmt):
     assert redraw.redraw(alone, tmp_path / "none", fmt, figures=False) == []
 
 
+@pytest.mark.slow
 def test_animation_has_every_record(run_dir, tmp_path):
     """--animate: animation.gif of nominal beside learning; 51 records, fewer than the 120
     default frames, give 51 frames."""

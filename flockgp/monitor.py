@@ -16,7 +16,7 @@ from torch import Tensor
 from flockgp.errors import Interrupted, NumericalError
 from flockgp.runtime import STOP
 
-__all__ = ["STOP_SIGNALS", "Monitor", "stop_on_interrupt"]
+__all__ = ["STOP_SIGNALS", "Monitor", "hold_interrupts", "stop_on_interrupt"]
 
 log = logging.getLogger("flockgp.simulate")  # the run's progress lines, as simulate() documents
 
@@ -175,14 +175,31 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 @contextmanager
+def _on_signals(handler):
+    """``handler`` for :data:`STOP_SIGNALS` while the block runs, the earlier handlers back and
+    :data:`flockgp.runtime.STOP` clear after; in the main thread only (elsewhere Python
+    delivers no signal, and nothing is installed)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        STOP.clear()  # after the handlers: a signal in between cannot set it for later runs
+
+
+@contextmanager
 def stop_on_interrupt(monitor: Monitor):
     """While the loop runs, a first SIGINT (Ctrl-C) or SIGTERM stops it after its step.
 
     The run then ends with status "interrupted" and keeps what it recorded; a hyperparameter
     fit in progress ends at its next iteration (:data:`flockgp.runtime.STOP`), so a long fit
     does not hold the stop back. A second signal raises :class:`flockgp.errors.Interrupted`
-    at once. Outside the main thread (where Python
-    delivers no signal) this does nothing.
+    at once. A signal that :func:`hold_interrupts` held before the loop stops it after its
+    first step. Outside the main thread (where Python delivers no signal) this does nothing.
 
     Args:
         monitor: the loop's :class:`Monitor`, whose ``interrupted`` the handler sets to the
@@ -191,9 +208,6 @@ def stop_on_interrupt(monitor: Monitor):
     Yields:
         None, with the handlers installed; the earlier handlers are back after.
     """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
 
     def handler(signum, frame):
         if monitor.interrupted is not None:
@@ -201,10 +215,39 @@ def stop_on_interrupt(monitor: Monitor):
         monitor.interrupted = signum
         STOP.set()  # a fit in progress ends at its next iteration
 
-    old = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
-    try:
+    if _HELD and threading.current_thread() is threading.main_thread():
+        monitor.interrupted = _HELD.pop()  # held between loops: this loop stops at once
+    with _on_signals(handler):
         yield
+
+
+#: the signal that :func:`hold_interrupts` holds for the next loop (at most one)
+_HELD: list[int] = []
+
+
+@contextmanager
+def hold_interrupts():
+    """Between the loops of a run, a first SIGINT or SIGTERM stops the next loop at once.
+
+    Between a run's loops (its variants, and the guarantee after a learning loop) the signal
+    is held for the next loop, which then stops after its first step with status
+    "interrupted" (:func:`stop_on_interrupt`): the variants that finished before it are
+    kept, not lost to a KeyboardInterrupt. A second signal raises
+    :class:`flockgp.errors.Interrupted` at once. A signal held when no
+    loop follows is dropped on leaving: the run had finished. Outside the main thread (where
+    Python delivers no signal) this does nothing.
+
+    Yields:
+        None, with the handlers installed; the earlier handlers are back after.
+    """
+
+    def handler(signum, frame):
+        if _HELD:
+            raise Interrupted(signum)
+        _HELD.append(signum)
+
+    try:
+        with _on_signals(handler):
+            yield
     finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-        STOP.clear()  # after the handlers: a signal in between cannot set it for later runs
+        _HELD.clear()

@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import math
 import signal
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -595,6 +596,48 @@ def test_a_learner_with_an_earlier_runs_data_is_refused():
     assert info.value.param == "controller"
 
 
+def test_a_signal_held_between_loops_stops_the_next_loop_at_its_first_step():
+    """hold_interrupts: a first signal outside a loop is held; the next loop
+    (stop_on_interrupt) takes it and stops after its first step; a second held signal raises
+    Interrupted at once; on leaving, the handlers are back, STOP is clear and nothing is
+    held. In a process of its own, whose main thread takes the signal."""
+    import subprocess
+    import sys
+
+    code = f"""
+import signal, sys
+sys.path.insert(0, {str(Path(__file__).parent)!r})
+from _helpers import builtin_graph, load_disturbance
+from flockgp.errors import Interrupted
+from flockgp.control import FlockingController
+from flockgp.monitor import _HELD, hold_interrupts
+from flockgp.runtime import STOP
+from flockgp.simulate import simulate
+fw, dist = builtin_graph("triangle"), load_disturbance("alignment")
+before = signal.getsignal(signal.SIGINT)
+with hold_interrupts():
+    signal.raise_signal(signal.SIGTERM)
+    assert _HELD == [signal.SIGTERM] and not STOP.is_set()
+    res = simulate(fw, FlockingController(fw), dist, T=0.1, progress=False)
+    assert res.status == "interrupted" and res.stopped_at == 1e-3, (res.status, res.stopped_at)
+    assert res.error == "a SIGTERM" and not _HELD and not STOP.is_set()
+    again = simulate(fw, FlockingController(fw), dist, T=0.01, progress=False)
+    assert again.status == "ok"  # the held signal was this loop's only
+    signal.raise_signal(signal.SIGINT)
+    try:
+        signal.raise_signal(signal.SIGINT)
+    except Interrupted as exc:
+        assert exc.signum == signal.SIGINT
+    else:
+        raise AssertionError("a second signal was held too")
+assert not _HELD and not STOP.is_set() and signal.getsignal(signal.SIGINT) is before
+print("held")
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)  # fmt: skip
+    assert proc.returncode == 0 and proc.stdout.strip() == "held", proc.stderr
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_in_the_loop_sets_stop_and_the_loop_leaves_it_clear(sig):
     """stop_on_interrupt: a first signal marks the monitor and sets runtime.STOP (a fit in
@@ -606,6 +649,7 @@ def test_a_signal_in_the_loop_sets_stop_and_the_loop_leaves_it_clear(sig):
 
     code = f"""
 import signal
+from pathlib import Path
 from types import SimpleNamespace
 from flockgp.monitor import stop_on_interrupt
 from flockgp.runtime import STOP

@@ -68,6 +68,7 @@ from flockgp.gp.fit import ITERS_WHY, MAX_ITERS
 from flockgp.gp.learner import BUDGET_WHY, sample_steps
 from flockgp.integrate import record_count
 from flockgp.metrics import summary
+from flockgp.monitor import hold_interrupts
 from flockgp.simulate import SimConfig, simulate
 from flockgp.study import report, sweep
 
@@ -367,24 +368,31 @@ def run_variants(cfg: DictConfig, progress: bool = False, out_dir=None) -> dict[
     title = label(cfg, graph, dist.name, compare=others)
     log.info(start_line(f"{title}; {threads} thread(s)", out_dir))
     runs: dict[str, VariantRun] = {}
-    for ctrl in ctrls.values():
-        res = simulate(graph, ctrl, dist, sim, seed=int(cfg.seed), progress=progress)
-        metrics = summary(res, settle_tol=cfg.settle_tol)
-        metrics.update(graph=graph.name, disturbance=dist.name, n=graph.n, threads=threads)
-        arrays = None
-        if ctrl.learner is not None:
-            metrics["gp"] = gp_report(ctrl.learner)[0]
-            if bound is not None:  # Theorem 1's guarantee (flockgp.bound): ok runs that learned
-                done = res.status == "ok" and ctrl.learner.switches > 0  # a fitted GP
-                metrics["bound"], arrays = (
-                    (None, None)
-                    if not done
-                    else bound_report(ctrl.learner, res, graph, ctrl, bound, disturbance=dist)
-                )
-        runs[ctrl.name] = VariantRun(res, metrics, ctrl, arrays)
-        if res.status == "interrupted":  # Ctrl-C or SIGTERM: no further variant
-            break
+    with hold_interrupts():  # a signal between loops stops the next one, keeping those done
+        for ctrl in ctrls.values():
+            if not _run_variant(cfg, ctrl, sim, graph, dist, bound, threads, progress, runs):
+                break
     return runs
+
+
+def _run_variant(cfg, ctrl, sim, graph, dist, bound, threads, progress, runs) -> bool:
+    """Simulate one controller of :func:`run_variants` into ``runs``; False where it was
+    interrupted (no further variant runs)."""
+    res = simulate(graph, ctrl, dist, sim, seed=int(cfg.seed), progress=progress)
+    metrics = summary(res, settle_tol=cfg.settle_tol)
+    metrics.update(graph=graph.name, disturbance=dist.name, n=graph.n, threads=threads)
+    arrays = None
+    if ctrl.learner is not None:
+        metrics["gp"] = gp_report(ctrl.learner)[0]
+        if bound is not None:  # Theorem 1's guarantee (flockgp.bound): ok runs that learned
+            done = res.status == "ok" and ctrl.learner.switches > 0  # a fitted GP
+            metrics["bound"], arrays = (
+                (None, None)
+                if not done
+                else bound_report(ctrl.learner, res, graph, ctrl, bound, disturbance=dist)
+            )
+    runs[ctrl.name] = VariantRun(res, metrics, ctrl, arrays)
+    return res.status != "interrupted"  # Ctrl-C or SIGTERM: no further variant
 
 
 def run_config(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:

@@ -173,6 +173,48 @@ def test_a_signal_stops_the_run_keeps_its_records_and_exits_128_plus_it(tmp_path
     assert (run / "trajectory.npz").exists()
 
 
+#: the CLI with a signal sent in its guarantee, between the learning loop and the nominal one
+BETWEEN_LOOPS = """
+import signal, sys
+import flockgp.cli.app as app
+sigs, computed = sys.argv[1:{count}], app.bound_report
+def bound_report(*args, **kwargs):
+    for sig in sigs:
+        signal.raise_signal(signal.Signals[sig])
+    return computed(*args, **kwargs)
+app.bound_report = bound_report
+sys.argv = ["flockgp.run", *sys.argv[{count}:]]
+app.main()
+"""
+
+
+@pytest.mark.parametrize("sigs", [["SIGINT"], ["SIGTERM"], ["SIGINT", "SIGINT"]])
+def test_a_signal_between_the_loops_keeps_the_finished_variant(tmp_path, sigs):
+    """A signal while the learning run's guarantee is computed: the learning run is kept whole
+    (status ok, its guarantee), the nominal run stops after its first step (interrupted), the
+    artifacts are written and the exit is 128 + the signal. A second signal raises at once:
+    exit 130, nothing written as metrics."""
+    run = tmp_path / "run"
+    args = ["sim.T=0.2", "figures=false", "gp.budget=10", "gp.fit.iters=3", "compare=[nominal]"]
+    code = BETWEEN_LOOPS.format(count=1 + len(sigs))
+    proc = subprocess.run([sys.executable, "-c", code, *sigs, *args, f"hydra.run.dir={run}"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)  # fmt: skip
+    sig = signal.Signals[sigs[0]]
+    assert proc.returncode == 128 + sig, proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last == f"flockgp: interrupted by {sig.name} (the run keeps what it recorded)"
+    if len(sigs) > 1:  # the second signal: no metrics, as before
+        assert not (run / "metrics.json").exists()
+        return
+    m = json.loads((run / "metrics.json").read_text())
+    assert m["status"] == "ok" and m["bound"] is not None, m
+    nominal = m["compare"]["nominal"]
+    assert nominal["status"] == "interrupted" and nominal["stopped_at"] == pytest.approx(1e-3)
+    assert nominal["error"] == f"a {sig.name}"
+    assert (run / "trajectory.npz").exists() and (run / "compare" / "nominal").is_dir()
+    assert rundir._finished(run) is None  # resume runs it again
+
+
 def test_a_signal_during_a_long_fit_stops_the_run_within_seconds(tmp_path):
     """SIGTERM while the first hyperparameter fit runs 100,000 Adam iterations (minutes): the
     fit ends at its next iteration and the run stops after its step, as a scheduler's grace

@@ -46,7 +46,8 @@ class BoundConfig:
     """How to compute the guarantee of Theorem 1 after a learning run.
 
     Attributes:
-        beta: the rules of beta to evaluate (:class:`BetaRule`), each giving its own b.
+        beta: the rules of beta to evaluate (:class:`BetaRule`), each at most once and giving
+            its own b.
         epsilon: the probability of Lemma 1 and Theorem 1, in (0, 1); every one of the d n GPs
             of a flock fails with (1 - epsilon)/(d n) (the union bound,
             :func:`flockgp.bound.beta.per_gp_delta`).
@@ -105,6 +106,9 @@ class BoundConfig:
         if not self.beta:
             raise ParameterError("beta", self.beta, "needs at least one rule")
         self.beta = [check_choice("beta", r, BetaRule).value for r in self.beta]
+        twice = sorted({r for r in self.beta if self.beta.count(r) > 1})
+        if twice:  # one b per rule, named by it: a second would overwrite the first
+            raise ParameterError("beta", self.beta, f"lists {twice[0]!r} twice")
         eps = check_positive("epsilon", self.epsilon)
         if not eps < 1.0:
             raise ParameterError("epsilon", self.epsilon, "must lie in (0, 1)")

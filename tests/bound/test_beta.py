@@ -140,7 +140,8 @@ def test_rkhs_estimate_is_the_posterior_means_norm(fixture, request):
 
 @pytest.mark.parametrize(
     "key,value",
-    [("epsilon", 1.0), ("epsilon", 0.0), ("beta", ["bogus"]), ("beta", []), ("rkhs_norm", -1.0),
+    [("epsilon", 1.0), ("epsilon", 0.0), ("beta", ["bogus"]), ("beta", []),
+     ("beta", ["fiedler", "srinivas", "fiedler"]), ("rkhs_norm", -1.0),
      ("pad", -0.1), ("candidates", 0), ("omega", [[0, 0], [0, 1]]), ("omega", [[0, 0]]),
      ("hull", "sometimes"), ("noise_bound", 0.0)],
 )  # fmt: skip

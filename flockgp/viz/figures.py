@@ -291,11 +291,17 @@ def forces_figure(res, title: str = "", member: int = 0) -> Figure | None:
             ax = axs[r, c]
             ax.plot(t, f[:, i, c], color="k", lw=1.2, label="real")
             ax.plot(t, mu[:, i, c], color="tab:red", lw=1.0, ls="--", label="predicted")
+            lo = hi = mu[:, i, c]
             if sd.any():  # zero where the run did not record it (sim.record_std=false)
                 lo, hi = mu[:, i, c] - 2 * sd[:, i, c], mu[:, i, c] + 2 * sd[:, i, c]
                 ax.fill_between(t, lo, hi, color="tab:red", alpha=0.2, label="+-2 sigma")
-            ax.set(title=f"agent {i + 1}: f_{AXES[c]}", ylabel=f"f_{AXES[c]} [{ACCELERATION}]")
-            ax.set_ylim(*_force_limits(f[:, i, c], mu[:, i, c]))
+            y_lo, y_hi = _force_limits(f[:, i, c], mu[:, i, c])
+            ax.set_ylim(y_lo, y_hi)
+            name = f"agent {i + 1}: f_{AXES[c]}"
+            off = np.flatnonzero((lo < y_lo) | (hi > y_hi))  # the axis is the forces'
+            if off.size:  # the early transient, said where it leaves the axis
+                name += f"; off the axis until t = {t[off[-1]]:.3g} s"
+            ax.set(title=name, ylabel=f"f_{AXES[c]} [{ACCELERATION}]")
             ax.title.set_fontsize(9)
             ax.set_xlabel("t [s]")
             ax.grid(alpha=0.3)

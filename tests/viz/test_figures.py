@@ -3,6 +3,8 @@ variant, the batch member named; and the backend is never touched (see test_impo
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import pytest
 
 from flockgp.run import compose, run_variants
@@ -68,6 +70,30 @@ def test_the_forces_scale_leaves_out_the_prediction_before_any_data():
     lo, hi = figures._force_limits(np.array([1.0, 2.0, np.nan]), np.array([0.0, 1.5, np.inf]))
     assert np.isfinite([lo, hi]).all() and lo < 1.0 and hi > 2.0
     assert figures._force_limits(np.full(3, np.nan), np.full(3, np.nan)) == (-1.0, 1.0)
+
+
+@pytest.mark.parametrize(("spike", "title"), [
+    (None, "agent 1: f_x"),  # nothing leaves the axis
+    ("band", "agent 1: f_x; off the axis until t = 0.3 s"),  # +-2 sigma wider than the forces
+    ("mean", "agent 1: f_x; off the axis until t = 0.2 s"),  # the prediction before data
+])  # fmt: skip
+def test_a_forces_panel_says_until_when_its_prediction_leaves_the_axis(spike, title):
+    """The y range is the forces' (:func:`figures._force_limits`); where the prediction or its
+    +-2 sigma band leaves it (an early transient), the panel's title gives the last such
+    record's time."""
+    import torch
+
+    t = torch.linspace(0.0, 1.0, 11, dtype=torch.float64)
+    f = torch.ones(11, 1, 1, 1, dtype=torch.float64)  # (R, B, n, d): agent 1, f_x = 1
+    mu, sd = f.clone(), torch.full_like(f, 1e-3)
+    if spike == "band":
+        sd[1:4] = 10.0  # up to t = 0.3 s
+    elif spike == "mean":  # f = 300: the prediction's 0 before its first data (t = 0.3 s)
+        f, mu = 300.0 * f, 300.0 * mu
+        mu[:3] = 0.0
+    res = SimpleNamespace(f_true=f, f_pred=mu, f_std=sd, t=t, q=torch.zeros(11, 1, 1, 1))
+    fig = figures.forces_figure(res, "t")
+    assert fig.axes[0].get_title() == title
 
 
 def test_u_and_f_are_told_apart_in_the_legend(runs):

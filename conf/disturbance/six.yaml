@@ -1,4 +1,4 @@
-# Paper, Section 5 (6 agents in 2D) (agents 1, 3, 4):
+# Paper, Section 5, 6 agents in 2D (agents 1, 3, 4):
 #   f_1(v_1) = [300 sin(0.2 v_{1,y}), -200],  f_3(v_3) = [300 sin(0.2 v_{3,y}), -200],
 #   f_4(v_4) = [-300 sin(0.2 v_{4,y}), 300 cos(0.2 v_{4,x})]
 defaults:

@@ -1,4 +1,4 @@
-# Paper, Section 5 (4 agents in 3D) (agents 1 and 3):
+# Paper, Section 5, 4 agents in 3D (agents 1 and 3):
 #   f_1(v_1) = [300 sin(0.2 v_{1,y}), 300 cos(0.2 v_{1,x}), 10]
 #   f_3(v_3) = [300 sin(0.2 v_{3,y}), -200, 300 sin(0.2 v_{3,y})]
 defaults:

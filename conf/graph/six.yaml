@@ -1,4 +1,4 @@
-# Paper, Section 5 (6 agents in 2D): 6 agents in 2D with the paper's initial positions q_i(0).
+# Paper, Section 5: 6 agents in 2D with the paper's initial positions q_i(0).
 # The paper gives no edges or shape. Chosen: a Henneberg (type I) triangle strip, 9 = 2n-3 edges,
 # whose target is four equilateral triangles of side 300 (1-based agents):
 #   1-2-3, 1-2-4, 1-3-6, 3-6-5. The initial positions have the same chirality as the target.

@@ -1,4 +1,4 @@
-# Paper, Section 5 (4 agents in 3D): 4 agents in 3D with the paper's initial positions; complete graph K4
+# Paper, Section 5: 4 agents in 3D with the paper's initial positions; complete graph K4
 # (|E| = 3n-6 = 6). Paper silent on the shape: a regular tetrahedron of side 300,
 # vertices (+-s, +-s, +-s) with an even number of minus signs, s = 300 / (2 sqrt 2).
 defaults:

@@ -1,4 +1,4 @@
-# Paper, Section 5 (3 agents in 2D): 3 agents in 2D, complete graph (|E| = 2n-3 = 3).
+# Paper, Section 5: 3 agents in 2D, complete graph (|E| = 2n-3 = 3).
 # Paper is silent on the shape, initial positions and velocities. Chosen: an equilateral target
 # of side 300 (the scale of the paper's disturbances) and a skewed initial triangle.
 defaults:

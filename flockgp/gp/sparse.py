@@ -196,7 +196,8 @@ def collapsed_bound(kernel, noise: Tensor, z: Tensor, x: Tensor, y: Tensor, v, w
     Q = K_fu K_uu^-1 K_uf from the valid inducing points; by the matrix determinant lemma and
     Woodbury's identity, O(m M^2). The value gpytorch's ExactMarginalLogLikelihood gives an
     InducingPointKernel model (tested), in fewer passes over the (M, m) matrices, which bound
-    a large flock's fit.
+    a large flock's fit. Its gradient in K_uu, K_uf, diag K_ff and s^2 is in closed form
+    (:class:`_CollapsedBound`); autograd takes it on through the kernel.
 
     Args:
         kernel: the gpytorch kernel.
@@ -211,19 +212,110 @@ def collapsed_bound(kernel, noise: Tensor, z: Tensor, x: Tensor, y: Tensor, v, w
         The bound (*batch,), differentiable in the kernel, noise and inducing points.
     """
     kuu, kuf = masked_kernels(kernel, z, x, v, w)
-    chol = psd_safe_cholesky(kuu)
-    a = torch.linalg.solve_triangular(chol, kuf, upper=False)  # (*, M, m): Q = A^T A
-    eye = torch.eye(a.shape[-2], dtype=a.dtype, device=a.device)
-    lb = psd_safe_cholesky(eye + (a @ a.mT) / noise.unsqueeze(-1))
-    c = torch.linalg.solve_triangular(lb, (a @ y.unsqueeze(-1)), upper=False).squeeze(-1)
-    count = w.sum(-1) if w is not None else y.new_full(y.shape[:-1], float(y.shape[-1]))
-    quad = (y.square().sum(-1) - c.square().sum(-1) / noise.squeeze(-1)) / noise.squeeze(-1)
-    logdet = 2.0 * lb.diagonal(dim1=-2, dim2=-1).log().sum(-1) + count * noise.squeeze(-1).log()
     kff = to_dense(kernel(x, x, diag=True))
-    resid = kff - a.square().sum(-2)
-    trace = (resid if w is None else resid * w).sum(-1) / noise.squeeze(-1)
-    value = -0.5 * (quad + logdet + count * math.log(2 * math.pi)) - 0.5 * trace
-    return value / count.clamp_min(1.0)
+    count = w.sum(-1) if w is not None else y.new_full(y.shape[:-1], float(y.shape[-1]))
+    return _CollapsedBound.apply(kuu, kuf, kff, noise, y, w, count)
+
+
+class _CollapsedBound(torch.autograd.Function):
+    """Titsias' collapsed bound per valid point (:func:`collapsed_bound`) from A = K_uu
+    (*, M, M), B = K_uf (*, M, m), the diagonal k of K_ff (*, m), s^2 (*, 1), y (*, m), the
+    valid points w (*, m) (None: all; B's masked columns are zero) and their count c (*,),
+    with its gradient in closed form: no autograd through the two Cholesky factorizations,
+    whose backward passes over many small matrices bound a large flock's fit.
+
+    With S = A + B B^T / s^2 (so that Q + s^2 I = s^2 (I + B^T A^-1 B / s^2) and, by the
+    determinant lemma, log|Q + s^2 I| = log|S| - log|A| + c log s^2), a = S^-1 B y and
+    W = diag(w), the bound is -D / (2c) with
+
+        D = y^T y / s^2 - (By)^T a / s^4 + log|S| - log|A| + c log s^2 + c log 2 pi
+            + (w^T k - tr(W B^T A^-1 B)) / s^2,
+
+    and its differentials (d log|X| = tr(X^-1 dX), d X^-1 = -X^-1 dX X^-1):
+
+    - dD/dA = a a^T / s^4 + S^-1 - A^-1 + A^-1 B W B^T A^-1 / s^2;
+    - dD/dB = -2 a (y - B^T a / s^2)^T / s^4 + 2 S^-1 B / s^2 - 2 A^-1 B W / s^2;
+    - dD/dk = w / s^2, dD/dy = 2 (y - B^T a / s^2) / s^2;
+    - dD/ds^2 = -y^T y / s^4 + 2 (By)^T a / s^6 - |B^T a|^2 / s^8 - tr(S^-1 B B^T) / s^4
+      + c / s^2 - (w^T k - tr(W B^T A^-1 B)) / s^4.
+
+    They are evaluated in the whitened factors of the forward pass: A = L L^T, U = L^-1 B
+    (whose masked columns are zero, so U W = U), P = I + U U^T / s^2 = C C^T, so that
+    S = L P L^T, c = C^-1 U y and a = L^-T b with b = C^-T c. Then
+
+    - dD/dA = L^-T (P^-1 + U U^T / s^2 - I + b b^T / s^4) L^-1;
+    - dD/dB = L^-T (2 (P^-1 - I) U / s^2 - 2 b (y - U^T b / s^2)^T / s^4);
+    - tr(S^-1 B B^T) = tr(P^-1 U U^T) = s^2 (M - tr P^-1), (By)^T a = |c|^2 and
+      B^T a = U^T b:
+
+    one inverse of C and three triangular solves, no products of the inverses.
+
+    Where a factorization needs linear_operator's jitter (``psd_safe_cholesky``), value and
+    gradient are those of the jittered matrix (the jitter held constant)."""
+
+    @staticmethod
+    def forward(ctx, kuu, kuf, kff, noise, y, w, count):
+        chol = psd_safe_cholesky(kuu)
+        a = torch.linalg.solve_triangular(chol, kuf, upper=False)  # (*, M, m): Q = A^T A
+        eye = torch.eye(a.shape[-2], dtype=a.dtype, device=a.device)
+        aat = a @ a.mT
+        lb = psd_safe_cholesky(eye + aat / noise.unsqueeze(-1))
+        c = torch.linalg.solve_triangular(lb, (a @ y.unsqueeze(-1)), upper=False).squeeze(-1)
+        nu = noise.squeeze(-1)
+        quad = (y.square().sum(-1) - c.square().sum(-1) / nu) / nu
+        logdet = 2.0 * lb.diagonal(dim1=-2, dim2=-1).log().sum(-1) + count * nu.log()
+        resid = kff - a.square().sum(-2)
+        trace = (resid if w is None else resid * w).sum(-1) / nu
+        value = -0.5 * (quad + logdet + count * math.log(2 * math.pi)) - 0.5 * trace
+        ctx.save_for_backward(y, w, count, noise, chol, lb, a, aat, c, trace)
+        return value / count.clamp_min(1.0)
+
+    @staticmethod
+    def backward(ctx, grad):
+        y, w, count, noise, chol, lb, u, uut, c, trace = ctx.saved_tensors
+        nu = noise.squeeze(-1)  # (*,)
+        nu_m = nu[..., None, None]
+        big_m = u.shape[-2]
+        p_inv = torch.cholesky_inverse(lb)
+        b = torch.linalg.solve_triangular(lb.mT, c.unsqueeze(-1), upper=True)  # (*, M, 1)
+        ut_b = (u.mT @ b).squeeze(-1)  # B^T a (*, m)
+        resid_y = y - ut_b / nu.unsqueeze(-1)  # y - B^T a / s^2
+        scale = -0.5 * grad / count.clamp_min(1.0)  # dvalue/dD (*,)
+        scale_m = scale[..., None, None]
+        need = ctx.needs_input_grad
+        g_kuu = g_kuf = g_kff = g_noise = g_y = None
+        if need[0]:  # in place where it can: the (M, M) passes bound a large flock's fit
+            x = torch.addcmul(p_inv, uut, 1.0 / nu_m)
+            bs = b / nu_m
+            _add_product_(x, bs, bs.mT).diagonal(dim1=-2, dim2=-1).sub_(1.0)
+            x = torch.linalg.solve_triangular(chol.mT, x.mul_(scale_m), upper=True)  # L^-T X
+            g_kuu = torch.linalg.solve_triangular(chol, x, upper=False, left=False)  # .. L^-1
+        if need[1]:
+            x = (p_inv @ u).sub_(u).mul_(2.0 * scale_m / nu_m)
+            row = resid_y * (-2.0 * scale / nu.square()).unsqueeze(-1)
+            _add_product_(x, b, row.unsqueeze(-2))
+            g_kuf = torch.linalg.solve_triangular(chol.mT, x, upper=True)
+        if need[2]:
+            ones = torch.ones_like(y) if w is None else w
+            g_kff = ones * (scale / nu).unsqueeze(-1)
+        if need[3]:
+            trace_p_inv = p_inv.diagonal(dim1=-2, dim2=-1).sum(-1)
+            d_nu = -y.square().sum(-1) / nu.square() + 2.0 * c.square().sum(-1) / nu**3
+            d_nu = d_nu - ut_b.square().sum(-1) / nu**4 - (big_m - trace_p_inv) / nu
+            d_nu = d_nu + count / nu - trace / nu
+            g_noise = (d_nu * scale).unsqueeze(-1)
+        if need[4]:
+            g_y = 2.0 * resid_y / nu.unsqueeze(-1) * scale.unsqueeze(-1)
+        return g_kuu, g_kuf, g_kff, g_noise, g_y, None, None
+
+
+def _add_product_(x: Tensor, left: Tensor, right: Tensor) -> Tensor:
+    """x += left @ right in place, for contiguous x (*, r, c), left (*, r, k), right (*, k, c)
+    of one batch shape (``baddbmm_`` takes one batch dimension only); returns x."""
+    r, c = x.shape[-2:]
+    flat = x.view(-1, r, c)
+    flat.baddbmm_(left.reshape(-1, r, left.shape[-1]), right.reshape(-1, right.shape[-2], c))
+    return x
 
 
 def masked_elbo(module: SVGP, kernel, noise: Tensor, x: Tensor, y: Tensor, v, w) -> Tensor:

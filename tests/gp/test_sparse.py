@@ -188,3 +188,41 @@ def test_a_kernel_with_priors_is_refused_by_the_sparse_kinds(kind):
     assert info.value.param == "kernel" and "lengthscale_prior" in str(info.value)
     exact = gp_kind("exact", _rbf_with_prior, (1, 2, 1))  # the exact GP keeps them
     assert any("lengthscale_prior" in name for name, *_ in exact.named_priors())
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_collapsed_bounds_closed_form_gradient_is_the_finite_differences(masked, gen):
+    """The collapsed bound's gradient in K_uu, K_uf, diag K_ff, s^2 and y (closed form,
+    flockgp.gp.sparse._CollapsedBound) against finite differences (torch.autograd.gradcheck),
+    with ragged data (masked columns of K_uf zero, as masked_kernels makes them); its value
+    against log N(y | 0, Q + s^2 I) - tr(K - Q) / (2 s^2) over the valid points alone,
+    dense."""
+    from flockgp.gp.sparse import _CollapsedBound
+
+    batch, M, m = 3, 4, 6
+    w = torch.ones(batch, m, dtype=DT)
+    if masked:
+        w[0, 4:], w[2, 1] = 0.0, 0.0  # 4 and 5 valid points of 6
+    count = w.sum(-1)
+    root = torch.randn(batch, M, M, generator=gen, dtype=DT)
+    kuf = torch.randn(batch, M, m, generator=gen, dtype=DT)
+    kff = 3.0 + torch.rand(batch, m, generator=gen, dtype=DT)
+    noise = 0.1 + torch.rand(batch, 1, generator=gen, dtype=DT)
+    y = torch.randn(batch, m, generator=gen, dtype=DT)
+
+    def bound(root, kuf, kff, noise, y):  # K_uu symmetric positive definite by construction
+        kuu = root @ root.mT + torch.eye(M, dtype=DT)
+        return _CollapsedBound.apply(kuu, kuf * w.unsqueeze(-2), kff, noise, y * w, w, count)
+
+    inputs = [t.clone().requires_grad_() for t in (root, kuf, kff, noise, y)]
+    assert torch.autograd.gradcheck(bound, inputs, eps=1e-6, atol=1e-7, rtol=1e-5)
+    got = bound(*inputs).detach()
+    for b in range(batch):
+        keep = w[b].bool()
+        kuu = root[b] @ root[b].mT + torch.eye(M, dtype=DT)
+        B = kuf[b][:, keep]
+        q = B.mT @ torch.linalg.solve(kuu, B)
+        cov = q + noise[b] * torch.eye(int(keep.sum()), dtype=DT)
+        log_n = torch.distributions.MultivariateNormal(torch.zeros_like(y[b][keep]), cov)
+        want = log_n.log_prob(y[b][keep]) - (kff[b][keep] - q.diagonal()).sum() / (2 * noise[b])
+        torch.testing.assert_close(got[b], (want / count[b]).squeeze(), rtol=1e-12, atol=1e-12)

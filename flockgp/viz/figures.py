@@ -243,7 +243,7 @@ def metrics_figure(res, title: str = "", member: int = 0) -> Figure:
         Line2D([], [], color="0.3", lw=3.0, alpha=0.35, label="|f_i| (disturbed)"),
     ]
     handles = ([] if n > MANY_AGENTS else axs[1, 2].get_legend_handles_labels()[0]) + styles
-    axs[1, 2].legend(handles=handles, fontsize=6, ncol=2, framealpha=0.6)
+    axs[1, 2].legend(handles=handles, fontsize=7, ncol=2, framealpha=0.6)
     for ax in axs.flat:
         ax.set_xlabel("t [s]")
         ax.title.set_fontsize(9)

@@ -16,7 +16,14 @@ from torch import Tensor
 from flockgp.errors import Interrupted, NumericalError
 from flockgp.runtime import STOP
 
-__all__ = ["STOP_SIGNALS", "Monitor", "hold_interrupts", "stop_on_interrupt"]
+__all__ = [
+    "STOP_SIGNALS",
+    "Monitor",
+    "hold_interrupts",
+    "left_signal",
+    "signal_held",
+    "stop_on_interrupt",
+]
 
 log = logging.getLogger("flockgp.simulate")  # the run's progress lines, as simulate() documents
 
@@ -223,31 +230,73 @@ def stop_on_interrupt(monitor: Monitor):
 
 #: the signal that :func:`hold_interrupts` holds for the next loop (at most one)
 _HELD: list[int] = []
+#: a held signal that no loop took: the run finished first (:func:`left_signal`)
+_LEFT: list[int] = []
+
+
+def signal_held() -> bool:
+    """Whether a signal is held for the next loop (:func:`hold_interrupts`): that loop stops
+    after its first step, so a caller may skip work before it (a compile).
+
+    Returns:
+        True where a first SIGINT or SIGTERM is held.
+    """
+    return bool(_HELD)
+
+
+def left_signal() -> int | None:
+    """The signal that the last :func:`hold_interrupts` held and no loop took, once.
+
+    The run had finished before a loop could stop on it (a signal in the last variant's
+    guarantee); the caller keeps what the run made and then stops as the signal asks (a sweep
+    is not to run its next job).
+
+    Returns:
+        The signal's number, or None; a second call returns None.
+    """
+    return _LEFT.pop() if _LEFT else None
+
+
+class _Hold:
+    """What :func:`hold_interrupts` yields: ``arm()`` starts holding."""
+
+    def __init__(self):
+        self.armed = False
+
+    def arm(self) -> None:
+        """Hold a first signal from now on (something finished that a stop must keep)."""
+        self.armed = True
 
 
 @contextmanager
 def hold_interrupts():
     """Between the loops of a run, a first SIGINT or SIGTERM stops the next loop at once.
 
-    Between a run's loops (its variants, and the guarantee after a learning loop) the signal
-    is held for the next loop, which then stops after its first step with status
-    "interrupted" (:func:`stop_on_interrupt`): the variants that finished before it are
-    kept, not lost to a KeyboardInterrupt. A second signal raises
-    :class:`flockgp.errors.Interrupted` at once. A signal held when no
-    loop follows is dropped on leaving: the run had finished. Outside the main thread (where
-    Python delivers no signal) this does nothing.
+    Once armed (``arm()`` on the yielded object, after a first loop finished), a first signal
+    between a run's loops (its variants, and the guarantee after a learning loop) is held for
+    the next loop, which then stops after its first step with status "interrupted"
+    (:func:`stop_on_interrupt`): the variants that finished before it are kept, not lost to a
+    KeyboardInterrupt. Before ``arm()``, and for a second signal, it raises
+    :class:`flockgp.errors.Interrupted` at once (nothing to keep, or a user who insists). A
+    signal held when no loop follows is left for :func:`left_signal`: the run had finished,
+    and its caller stops after keeping it. Outside the main thread (where Python delivers no
+    signal) this does nothing.
 
     Yields:
-        None, with the handlers installed; the earlier handlers are back after.
+        An object whose ``arm()`` starts holding, with the handlers installed; the earlier
+        handlers are back after.
     """
+    hold = _Hold()
 
     def handler(signum, frame):
-        if _HELD:
+        if _HELD or not hold.armed:
             raise Interrupted(signum)
         _HELD.append(signum)
 
+    _LEFT.clear()
     try:
         with _on_signals(handler):
-            yield
+            yield hold
     finally:
+        _LEFT[:] = _HELD[:1]
         _HELD.clear()

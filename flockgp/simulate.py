@@ -31,7 +31,7 @@ from flockgp.fused import compile_pays, loop_stepper
 from flockgp.graphs import Framework
 from flockgp.integrate import odeint_rk4, record_count
 from flockgp.layout import batch_major, to_agent_major
-from flockgp.monitor import Monitor, stop_on_interrupt
+from flockgp.monitor import Monitor, signal_held, stop_on_interrupt
 
 __all__ = ["DType", "SimConfig", "SimResult", "initial_state", "simulate"]
 
@@ -289,7 +289,8 @@ def simulate(
     mon = Monitor(controller, disturbance, sim, n_rec, shape, progress)
     field = closed_loop(controller, disturbance)
     stepper, compile_s = None, 0.0
-    if sim.compiles(framework.n * sim.batch):  # compiled (and logged) before the clock starts
+    # compiled (and logged) before the clock starts; not for a loop that a held signal stops
+    if sim.compiles(framework.n * sim.batch) and not signal_held():
         t0 = time.perf_counter()
         with torch.inference_mode():
             stepper = loop_stepper(field, controller, x0, sim.dt, mon.periods())

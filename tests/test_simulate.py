@@ -597,10 +597,12 @@ def test_a_learner_with_an_earlier_runs_data_is_refused():
 
 
 def test_a_signal_held_between_loops_stops_the_next_loop_at_its_first_step():
-    """hold_interrupts: a first signal outside a loop is held; the next loop
+    """hold_interrupts: before arm() a signal raises Interrupted at once (nothing to keep);
+    after it a first signal outside a loop is held (a compile is skipped); the next loop
     (stop_on_interrupt) takes it and stops after its first step; a second held signal raises
-    Interrupted at once; on leaving, the handlers are back, STOP is clear and nothing is
-    held. In a process of its own, whose main thread takes the signal."""
+    Interrupted at once; a held signal that no loop took is left for left_signal, once; on
+    leaving, the handlers are back, STOP is clear and nothing is held. In a process of its
+    own, whose main thread takes the signal."""
     import subprocess
     import sys
 
@@ -610,15 +612,24 @@ sys.path.insert(0, {str(Path(__file__).parent)!r})
 from _helpers import builtin_graph, load_disturbance
 from flockgp.errors import Interrupted
 from flockgp.control import FlockingController
-from flockgp.monitor import _HELD, hold_interrupts
+from flockgp.monitor import _HELD, hold_interrupts, left_signal, signal_held
 from flockgp.runtime import STOP
-from flockgp.simulate import simulate
+from flockgp.simulate import SimConfig, simulate
 fw, dist = builtin_graph("triangle"), load_disturbance("alignment")
 before = signal.getsignal(signal.SIGINT)
-with hold_interrupts():
+with hold_interrupts() as hold:
+    try:
+        signal.raise_signal(signal.SIGINT)
+    except Interrupted as exc:
+        assert exc.signum == signal.SIGINT and not _HELD
+    else:
+        raise AssertionError("held before arm()")
+    hold.arm()
     signal.raise_signal(signal.SIGTERM)
-    assert _HELD == [signal.SIGTERM] and not STOP.is_set()
-    res = simulate(fw, FlockingController(fw), dist, T=0.1, progress=False)
+    assert _HELD == [signal.SIGTERM] and signal_held() and not STOP.is_set()
+    sim = SimConfig(T=0.1, compile=True)  # skipped: the loop stops at once
+    res = simulate(fw, FlockingController(fw), dist, sim, progress=False)
+    assert not res.compiled, "compiled for a loop that a held signal stops"
     assert res.status == "interrupted" and res.stopped_at == 1e-3, (res.status, res.stopped_at)
     assert res.error == "a SIGTERM" and not _HELD and not STOP.is_set()
     again = simulate(fw, FlockingController(fw), dist, T=0.01, progress=False)
@@ -631,6 +642,10 @@ with hold_interrupts():
     else:
         raise AssertionError("a second signal was held too")
 assert not _HELD and not STOP.is_set() and signal.getsignal(signal.SIGINT) is before
+assert left_signal() == signal.SIGINT and left_signal() is None  # held, no loop took it
+with hold_interrupts():
+    pass
+assert left_signal() is None
 print("held")
 """
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

@@ -68,7 +68,7 @@ from flockgp.gp.fit import ITERS_WHY, MAX_ITERS
 from flockgp.gp.learner import BUDGET_WHY, sample_steps
 from flockgp.integrate import record_count
 from flockgp.metrics import summary
-from flockgp.monitor import hold_interrupts
+from flockgp.monitor import hold_interrupts, left_signal
 from flockgp.simulate import SimConfig, simulate
 from flockgp.study import report, sweep
 
@@ -368,17 +368,18 @@ def run_variants(cfg: DictConfig, progress: bool = False, out_dir=None) -> dict[
     title = label(cfg, graph, dist.name, compare=others)
     log.info(start_line(f"{title}; {threads} thread(s)", out_dir))
     runs: dict[str, VariantRun] = {}
-    with hold_interrupts():  # a signal between loops stops the next one, keeping those done
+    with hold_interrupts() as hold:  # a signal between loops stops the next, keeping those done
         for ctrl in ctrls.values():
-            if not _run_variant(cfg, ctrl, sim, graph, dist, bound, threads, progress, runs):
+            if not _run_variant(cfg, ctrl, sim, graph, dist, bound, threads, progress, runs, hold):
                 break
     return runs
 
 
-def _run_variant(cfg, ctrl, sim, graph, dist, bound, threads, progress, runs) -> bool:
+def _run_variant(cfg, ctrl, sim, graph, dist, bound, threads, progress, runs, hold) -> bool:
     """Simulate one controller of :func:`run_variants` into ``runs``; False where it was
     interrupted (no further variant runs)."""
     res = simulate(graph, ctrl, dist, sim, seed=int(cfg.seed), progress=progress)
+    hold.arm()  # a loop finished: a signal from here on stops the next one, keeping this
     metrics = summary(res, settle_tol=cfg.settle_tol)
     metrics.update(graph=graph.name, disturbance=dist.name, n=graph.n, threads=threads)
     arrays = None
@@ -552,6 +553,9 @@ def _app(cfg: DictConfig) -> float:
         raise Interrupted(
             signal.SIGTERM if "SIGTERM" in str(stopped[0]["error"]) else signal.SIGINT
         )
+    left = left_signal()  # a signal in the last guarantee: the run finished and is written
+    if left is not None:
+        raise Interrupted(left)
     if failed:
         if not multirun:
             sys.exit(3)

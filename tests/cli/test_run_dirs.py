@@ -215,6 +215,28 @@ def test_a_signal_between_the_loops_keeps_the_finished_variant(tmp_path, sigs):
     assert rundir._finished(run) is None  # resume runs it again
 
 
+@pytest.mark.parametrize("sweep", [False, True])
+def test_a_signal_in_the_last_guarantee_keeps_the_run_and_stops(tmp_path, sweep):
+    """compare=[]: a SIGTERM while the only run's guarantee is computed lets the run finish
+    and be written whole (status ok, its guarantee), then exits 143; in a sweep, the next job
+    does not start."""
+    args = ["sim.T=0.2", "figures=false", "gp.budget=10", "gp.fit.iters=3", "compare=[]"]
+    out = tmp_path / ("sweep" if sweep else "run")
+    where = ["seed=0,1", f"hydra.sweep.dir={out}"] if sweep else [f"hydra.run.dir={out}"]
+    code = BETWEEN_LOOPS.format(count=2)
+    argv = [*(["-m"] if sweep else []), *args, *where]  # -m before the overrides
+    proc = subprocess.run([sys.executable, "-c", code, "SIGTERM", *argv], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert proc.returncode == 128 + signal.SIGTERM, proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last == "flockgp: interrupted by SIGTERM (the run keeps what it recorded)", last
+    run = out / "0" if sweep else out
+    m = json.loads((run / "metrics.json").read_text())
+    assert m["status"] == "ok" and m["bound"] is not None, m
+    if sweep:
+        assert not (out / "1" / "metrics.json").exists()
+
+
 def test_a_signal_during_a_long_fit_stops_the_run_within_seconds(tmp_path):
     """SIGTERM while the first hyperparameter fit runs 100,000 Adam iterations (minutes): the
     fit ends at its next iteration and the run stops after its step, as a scheduler's grace

@@ -39,6 +39,7 @@ import torch
 from linear_operator import to_dense
 from linear_operator.utils.cholesky import psd_safe_cholesky
 from torch import Tensor
+from torch.autograd.function import once_differentiable
 
 from flockgp.errors import ParameterError, check_count
 from flockgp.gp.features import Inputs
@@ -245,10 +246,12 @@ class _CollapsedBound(torch.autograd.Function):
 
     - dD/dA = L^-T (P^-1 + U U^T / s^2 - I + b b^T / s^4) L^-1;
     - dD/dB = L^-T (2 (P^-1 - I) U / s^2 - 2 b (y - U^T b / s^2)^T / s^4);
-    - tr(S^-1 B B^T) = tr(P^-1 U U^T) = s^2 (M - tr P^-1), (By)^T a = |c|^2 and
-      B^T a = U^T b:
+    - tr(S^-1 B B^T) = tr(P^-1 U U^T), (By)^T a = |c|^2 and B^T a = U^T b;
 
-    one inverse of C and three triangular solves, no products of the inverses.
+    and, with F = P^-1 U U^T (so that P^-1 - I = -F / s^2, without the cancellation of
+    P^-1 - I where U U^T / s^2 is small), P^-1 + U U^T / s^2 - I = F U U^T / s^4:
+    one inverse of C, three triangular solves and three products per GP. It is not
+    differentiable twice (``once_differentiable``).
 
     Where a factorization needs linear_operator's jitter (``psd_safe_cholesky``), value and
     gradient are those of the jittered matrix (the jitter held constant)."""
@@ -271,12 +274,14 @@ class _CollapsedBound(torch.autograd.Function):
         return value / count.clamp_min(1.0)
 
     @staticmethod
+    @once_differentiable
     def backward(ctx, grad):
         y, w, count, noise, chol, lb, u, uut, c, trace = ctx.saved_tensors
         nu = noise.squeeze(-1)  # (*,)
         nu_m = nu[..., None, None]
-        big_m = u.shape[-2]
-        p_inv = torch.cholesky_inverse(lb)
+        # P^-1 - I = -F / s^2 with F = P^-1 U U^T: no cancellation where U U^T / s^2 is small
+        # (noise over signal), which would cost float32 its digits
+        f = torch.cholesky_inverse(lb) @ uut
         b = torch.linalg.solve_triangular(lb.mT, c.unsqueeze(-1), upper=True)  # (*, M, 1)
         ut_b = (u.mT @ b).squeeze(-1)  # B^T a (*, m)
         resid_y = y - ut_b / nu.unsqueeze(-1)  # y - B^T a / s^2
@@ -285,13 +290,12 @@ class _CollapsedBound(torch.autograd.Function):
         need = ctx.needs_input_grad
         g_kuu = g_kuf = g_kff = g_noise = g_y = None
         if need[0]:  # in place where it can: the (M, M) passes bound a large flock's fit
-            x = torch.addcmul(p_inv, uut, 1.0 / nu_m)
             bs = b / nu_m
-            _add_product_(x, bs, bs.mT).diagonal(dim1=-2, dim2=-1).sub_(1.0)
+            x = _add_product_((f @ uut).div_(nu_m.square()), bs, bs.mT)
             x = torch.linalg.solve_triangular(chol.mT, x.mul_(scale_m), upper=True)  # L^-T X
             g_kuu = torch.linalg.solve_triangular(chol, x, upper=False, left=False)  # .. L^-1
         if need[1]:
-            x = (p_inv @ u).sub_(u).mul_(2.0 * scale_m / nu_m)
+            x = (f @ u).mul_(-2.0 * scale_m / nu_m.square())
             row = resid_y * (-2.0 * scale / nu.square()).unsqueeze(-1)
             _add_product_(x, b, row.unsqueeze(-2))
             g_kuf = torch.linalg.solve_triangular(chol.mT, x, upper=True)
@@ -299,9 +303,9 @@ class _CollapsedBound(torch.autograd.Function):
             ones = torch.ones_like(y) if w is None else w
             g_kff = ones * (scale / nu).unsqueeze(-1)
         if need[3]:
-            trace_p_inv = p_inv.diagonal(dim1=-2, dim2=-1).sum(-1)
+            trace_f = f.diagonal(dim1=-2, dim2=-1).sum(-1)  # s^2 (M - tr P^-1)
             d_nu = -y.square().sum(-1) / nu.square() + 2.0 * c.square().sum(-1) / nu**3
-            d_nu = d_nu - ut_b.square().sum(-1) / nu**4 - (big_m - trace_p_inv) / nu
+            d_nu = d_nu - ut_b.square().sum(-1) / nu**4 - trace_f / nu.square()
             d_nu = d_nu + count / nu - trace / nu
             g_noise = (d_nu * scale).unsqueeze(-1)
         if need[4]:

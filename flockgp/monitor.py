@@ -235,8 +235,9 @@ _LEFT: list[int] = []
 
 
 def signal_held() -> bool:
-    """Whether a signal is held for the next loop (:func:`hold_interrupts`): that loop stops
-    after its first step, so a caller may skip work before it (a compile).
+    """Whether a signal is held for the next loop (:func:`hold_interrupts`).
+
+    That loop stops after its first step, so a caller may skip work before it (a compile).
 
     Returns:
         True where a first SIGINT or SIGTERM is held.

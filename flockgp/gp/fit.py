@@ -19,7 +19,7 @@ from torch import Tensor
 
 from flockgp.errors import check_choice, check_count, check_positive
 from flockgp.gp.lbfgs import batched_lbfgs
-from flockgp.gp.linalg import GPCholeskyError, jittered_cholesky, masked_gram
+from flockgp.gp.linalg import GPCholeskyError, add_product_, jittered_cholesky, masked_gram
 from flockgp.runtime import STOP
 
 __all__ = [
@@ -229,8 +229,7 @@ def _log_likelihood_da(chol: Tensor, alpha: Tensor, g: Tensor) -> Tensor:
     if out.shape[:-2] != alpha.shape[:-2]:  # one matrix for several target vectors
         out = out.expand(*_batch(out.shape[:-2], alpha.shape[:-2]), m, m).contiguous()
     out.neg_()
-    flat, a = out.view(-1, m, m), alpha.reshape(-1, m, 1)  # baddbmm_ takes (k, m, m) only
-    flat.baddbmm_(a, a.mT)  # in place: no m x m temporaries
+    add_product_(out, alpha, alpha.mT)  # in place: no m x m temporaries
     return out.mul_(0.5 * g)
 
 

@@ -17,6 +17,7 @@ from flockgp.errors import NumericalError
 
 __all__ = [
     "GPCholeskyError",
+    "add_product_",
     "extend_cholesky",
     "jittered_cholesky",
     "latent_variance",
@@ -24,6 +25,25 @@ __all__ = [
     "robust_cholesky",
     "triangular_inverse",
 ]
+
+
+def add_product_(x: Tensor, left: Tensor, right: Tensor) -> Tensor:
+    """x += left @ right in place, with no temporary of x's size.
+
+    ``baddbmm_`` takes one batch dimension, so the batch is flattened into it.
+
+    Args:
+        x: contiguous (*, r, c), updated in place.
+        left: (*, r, k), of x's batch shape.
+        right: (*, k, c), of x's batch shape.
+
+    Returns:
+        x itself, updated.
+    """
+    r, c = x.shape[-2:]
+    flat = x.view(-1, r, c)
+    flat.baddbmm_(left.reshape(-1, r, left.shape[-1]), right.reshape(-1, right.shape[-2], c))
+    return x
 
 
 def masked_gram(a: Tensor, mask: Tensor | None, inplace: bool = False) -> Tensor:

@@ -45,7 +45,7 @@ from flockgp.errors import ParameterError, check_count
 from flockgp.gp.features import Inputs
 from flockgp.gp.fit import FitOptions
 from flockgp.gp.kernels import rbf
-from flockgp.gp.linalg import masked_gram, robust_cholesky, triangular_inverse
+from flockgp.gp.linalg import add_product_, masked_gram, robust_cholesky, triangular_inverse
 from flockgp.gp.model import GPModel, ModelKind
 
 __all__ = [
@@ -291,13 +291,13 @@ class _CollapsedBound(torch.autograd.Function):
         g_kuu = g_kuf = g_kff = g_noise = g_y = None
         if need[0]:  # in place where it can: the (M, M) passes bound a large flock's fit
             bs = b / nu_m
-            x = _add_product_((f @ uut).div_(nu_m.square()), bs, bs.mT)
+            x = add_product_((f @ uut).div_(nu_m.square()), bs, bs.mT)
             x = torch.linalg.solve_triangular(chol.mT, x.mul_(scale_m), upper=True)  # L^-T X
             g_kuu = torch.linalg.solve_triangular(chol, x, upper=False, left=False)  # .. L^-1
         if need[1]:
             x = (f @ u).mul_(-2.0 * scale_m / nu_m.square())
             row = resid_y * (-2.0 * scale / nu.square()).unsqueeze(-1)
-            _add_product_(x, b, row.unsqueeze(-2))
+            add_product_(x, b, row.unsqueeze(-2))
             g_kuf = torch.linalg.solve_triangular(chol.mT, x, upper=True)
         if need[2]:
             ones = torch.ones_like(y) if w is None else w
@@ -311,15 +311,6 @@ class _CollapsedBound(torch.autograd.Function):
         if need[4]:
             g_y = 2.0 * resid_y / nu.unsqueeze(-1) * scale.unsqueeze(-1)
         return g_kuu, g_kuf, g_kff, g_noise, g_y, None, None
-
-
-def _add_product_(x: Tensor, left: Tensor, right: Tensor) -> Tensor:
-    """x += left @ right in place, for contiguous x (*, r, c), left (*, r, k), right (*, k, c)
-    of one batch shape (``baddbmm_`` takes one batch dimension only); returns x."""
-    r, c = x.shape[-2:]
-    flat = x.view(-1, r, c)
-    flat.baddbmm_(left.reshape(-1, r, left.shape[-1]), right.reshape(-1, right.shape[-2], c))
-    return x
 
 
 def masked_elbo(module: SVGP, kernel, noise: Tensor, x: Tensor, y: Tensor, v, w) -> Tensor:

@@ -218,7 +218,7 @@ class FitConf:
     _target_: str = "flockgp.gp.fit.FitOptions"
     optimizer: Optimizer = MISSING
     iters: int = MISSING
-    lr: float = MISSING
+    lr: Optional[float] = MISSING  # noqa: UP045
     warm_iters: Optional[int] = MISSING  # noqa: UP045
     members: Optional[int] = None  # noqa: UP045
 

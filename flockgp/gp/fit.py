@@ -23,6 +23,8 @@ from flockgp.gp.linalg import GPCholeskyError, add_product_, jittered_cholesky, 
 from flockgp.runtime import STOP
 
 __all__ = [
+    "ADAM_LR",
+    "LBFGS_FIRST_STEP",
     "MAX_ITERS",
     "FitOptions",
     "Optimizer",
@@ -37,6 +39,11 @@ __all__ = [
 #: every refit, which no setting of the paper's needs (a larger value is refused, not run)
 MAX_ITERS = 100_000
 ITERS_WHY = "iterations of one fit"
+#: Adam's step size where ``gp.fit.lr`` is null
+ADAM_LR = 0.05
+#: L-BFGS's first trial step's length where ``gp.fit.lr`` is null: L-BFGS-B's unit step
+#: (its first step is 1 / |g|_2 times -g), a factor of e in a hyperparameter's log coordinate
+LBFGS_FIRST_STEP = 1.0
 
 
 class Optimizer(str, Enum):
@@ -70,13 +77,14 @@ class FitOptions:
       weak Wolfe conditions (``LBFGS_WOLFE``; at most ``LBFGS_LINE_SEARCH_EVALS``
       evaluations), doubling the step and then interpolating a cubic in the bracket; it
       rejects any trial step whose objective or gradient is not finite; its first trial step
-      is the quasi-Newton step 1, at the first iteration (no curvature yet)
-      ``lr * min(1, 1 / |g|_1)``, as torch's. A GP stops at ``LBFGS_TOLERANCE_GRAD``,
-      ``LBFGS_TOLERANCE_CHANGE`` or ``LBFGS_TOLERANCE_RELATIVE`` (scipy's test), or when its
-      line search finds no decrease; ``iters`` bounds its iterations and 1.25 ``iters`` its
-      evaluations of the objective (torch's default ``max_eval``). Where the kind's objective
-      evaluates a subset of its GPs (:meth:`flockgp.gp.model.GPModel.takes_index`: the exact
-      GP and SGPR), an evaluation computes the GPs still running alone.
+      is the quasi-Newton step 1, at the first iteration (no curvature yet) a step of length
+      ``lr`` along -g, 1 by default, as L-BFGS-B's (scikit-learn's optimizer). A GP stops at
+      ``LBFGS_TOLERANCE_GRAD``, ``LBFGS_TOLERANCE_CHANGE`` or ``LBFGS_TOLERANCE_RELATIVE``
+      (scipy's test), or when its line search finds no decrease; ``iters`` bounds its
+      iterations and 1.25 ``iters`` its evaluations of the objective (torch's default
+      ``max_eval``). Where the kind's objective evaluates a subset of its GPs
+      (:meth:`flockgp.gp.model.GPModel.takes_index`: the exact GP and SGPR), an evaluation
+      computes the GPs still running alone.
 
     Both optimize objectives that stay defined: the exact GP's Cholesky adds an escalating
     jitter where it fails (:func:`exact_mll`), the sparse kinds' that of gpytorch. A trial
@@ -86,7 +94,9 @@ class FitOptions:
     Attributes:
         optimizer: ``adam`` or ``lbfgs`` (:class:`Optimizer`).
         iters: iterations of the first fit.
-        lr: Adam's step size; L-BFGS's first trial step scale.
+        lr: Adam's step size, None: ``ADAM_LR``; L-BFGS's first trial step's length in its
+            coordinates, None: ``LBFGS_FIRST_STEP`` (:func:`flockgp.gp.lbfgs.batched_lbfgs`).
+            Resolved at construction: the attribute holds the number used.
         warm_iters: iterations of each later fit; None: ``iters``.
         members: K (exact GP only): fit the hyperparameters of batch members 0..K-1 only,
             each its own, and give member b those of member b mod K (the members of a batch
@@ -100,7 +110,7 @@ class FitOptions:
 
     optimizer: Optimizer = Optimizer.adam
     iters: int = 100
-    lr: float = 0.05
+    lr: float | None = None
     warm_iters: int | None = 20
     members: int | None = None
 
@@ -109,6 +119,8 @@ class FitOptions:
         self.iters = check_count("iters", self.iters, most=MAX_ITERS, why=ITERS_WHY)
         if self.members is not None:
             self.members = check_count("members", self.members)
+        if self.lr is None:
+            self.lr = ADAM_LR if self.optimizer is Optimizer.adam else LBFGS_FIRST_STEP
         self.lr = check_positive("lr", self.lr)
         self.warm_iters = (
             self.iters

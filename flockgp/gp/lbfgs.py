@@ -61,8 +61,10 @@ def batched_lbfgs(
     also where the objective raises an error that propagates; a problem that never moved
     keeps its start exactly.
 
-    The line search's first trial is the quasi-Newton step 1 (with no curvature pairs
-    ``lr * min(1, 1 / |g|_1)``, as torch's); it doubles the step while the sufficient
+    The line search's first trial is the quasi-Newton step 1; with no curvature pairs it is
+    ``lr / |g|_2`` along -g, a step of length ``lr`` (L-BFGS-B's first step at ``lr`` = 1:
+    Byrd, Lu, Nocedal and Zhu's code, ``lnsrlb``, ``stp = min(1 / dnorm, stpmx)``, where
+    ``stpmx`` is 1e10 without bounds). It doubles the step while the sufficient
     decrease holds and the slope is still too steep, and once a trial has failed to
     decrease, tries the minimizer of the cubic through the bracket's ends (Nocedal and
     Wright, eq. 3.59), safeguarded (:func:`_next_step`).
@@ -80,8 +82,8 @@ def batched_lbfgs(
             the batch, in order), their gradient that of those problems alone. A
             linear-algebra error it raises fails the trial step for every problem evaluated.
         batch_shape: the problems' batch shape.
-        lr: scales the first trial step of a problem without curvature pairs,
-            ``lr * min(1, 1 / |g|_1)``.
+        lr: the length of the first trial step of a problem without curvature pairs,
+            ``lr / |g|_2`` times -g.
         iters: the most iterations.
         subsets: ``loss`` evaluates subsets of the problems.
         positive: per parameter, whether it is the raw value r of a positive quantity
@@ -228,7 +230,7 @@ def batched_lbfgs(
         pushed.masked_fill_(fresh & which, 0)
         d = torch.where(fresh.unsqueeze(1), -g, r)
         slope = torch.where(fresh, -(g * g).sum(1), slope)
-        t = torch.where(fresh, lr * (1.0 / g.abs().sum(1)).clamp(max=1.0), torch.ones_like(f))
+        t = torch.where(fresh, lr / g.norm(dim=1), torch.ones_like(f))
         return d, slope, t
 
     d, slope, t = direction(active)

@@ -16,7 +16,7 @@ from linear_operator import to_dense
 from flockgp.artifacts import gp_report
 from flockgp.gp import Exact, FitOptions, GPLearner, exact_mll, make_kernel
 from flockgp.gp import kernels as K
-from flockgp.gp.fit import _GaussianLogLik, closed_form_kernel
+from flockgp.gp.fit import ADAM_LR, LBFGS_FIRST_STEP, _GaussianLogLik, closed_form_kernel
 from flockgp.gp.linalg import jittered_cholesky
 from flockgp.layout import agent_major
 
@@ -434,3 +434,18 @@ def test_a_fit_ends_at_the_iteration_after_a_stop(optimizer, stop_after):
     if optimizer == "adam" or stop_after == 0:
         assert moved is (stop_after > 0)
     assert bool((x.detach() > 9.0).all())  # far from the optimum at 3: the fit did not run on
+
+
+@pytest.mark.parametrize(
+    ("optimizer", "lr", "expected"),
+    [
+        ("adam", None, ADAM_LR),
+        ("lbfgs", None, LBFGS_FIRST_STEP),
+        ("adam", 0.2, 0.2),
+        ("lbfgs", 0.5, 0.5),
+    ],
+)
+def test_fit_lr_default_is_the_optimizers(optimizer, lr, expected):
+    """gp.fit.lr null: Adam's 0.05, L-BFGS's unit first step (L-BFGS-B's); a given lr is kept."""
+    assert (ADAM_LR, LBFGS_FIRST_STEP) == (0.05, 1.0)
+    assert FitOptions(optimizer=optimizer, lr=lr).lr == expected

@@ -261,3 +261,42 @@ def test_bad_arguments_are_refused(args, match):
     params = [torch.nn.Parameter(torch.zeros(2, 1, dtype=DT))] if params is None else params
     with pytest.raises(ValueError, match=match):
         batched_lbfgs(params, lambda: torch.zeros(2, dtype=DT), (2,), 1.0, iters)
+
+
+@pytest.mark.parametrize("lr", [1.0, 0.3], ids=["lbfgsb", "shorter"])
+@pytest.mark.parametrize("start", [[-1.2, 1.0], [3.0, -2.0]], ids=["rosenbrock", "far"])
+def test_first_trial_step_is_lbfgsb_unit_step(start, lr):
+    """The first trial point of a problem without curvature pairs is x0 - lr g / |g|_2: at
+    lr = 1 the point scipy's L-BFGS-B evaluates second (its first step, 1 / |g|_2 along -g),
+    recorded from scipy's own calls of the objective on the same Rosenbrock function."""
+    from scipy.optimize import minimize
+
+    def rosen(x):
+        return (1.0 - x[..., 0]) ** 2 + 100.0 * (x[..., 1] - x[..., 0] ** 2) ** 2
+
+    scipy_points = []
+
+    def fun(x):
+        scipy_points.append(np.array(x, dtype=float))
+        xt = torch.tensor(x, dtype=DT, requires_grad=True)
+        value = rosen(xt)
+        value.backward()
+        return float(value), xt.grad.numpy().copy()
+
+    minimize(fun, np.array(start), jac=True, method="L-BFGS-B", options={"maxiter": 1})
+    x0 = torch.tensor([start], dtype=DT)
+    x = torch.nn.Parameter(x0.clone())
+    ours = []
+
+    def loss():
+        ours.append(x.detach()[0].clone().numpy())
+        return rosen(x)
+
+    batched_lbfgs([x], loss, (1,), lr, 1)
+    x0.requires_grad_(True)
+    rosen(x0).sum().backward()
+    g = x0.grad[0].numpy()
+    expected = np.array(start) - lr * g / np.linalg.norm(g)
+    np.testing.assert_allclose(ours[1], expected, rtol=1e-14, atol=0)
+    if lr == 1.0:
+        np.testing.assert_allclose(ours[1], scipy_points[1], rtol=1e-14, atol=0)

@@ -265,6 +265,21 @@ def _force_limits(real: np.ndarray, predicted: np.ndarray) -> tuple[float, float
     return lo - pad, hi + pad
 
 
+def _spans(t: np.ndarray, index: np.ndarray, most: int = 2) -> str:
+    """The times of the records ``index`` (sorted, nonempty) as their runs of consecutive
+    records, "t = a-b s" (a lone record: "t = a s"), the first ``most`` of them and how many
+    more."""
+    breaks = np.flatnonzero(np.diff(index) > 1)
+    starts = np.concatenate(([index[0]], index[breaks + 1]))
+    ends = np.concatenate((index[breaks], [index[-1]]))
+    spans = [
+        f"{t[a]:.3g}-{t[b]:.3g}" if b > a else f"{t[a]:.3g}"
+        for a, b in zip(starts[:most], ends[:most], strict=True)
+    ]
+    more = f" and {len(starts) - most} more" if len(starts) > most else ""
+    return f"t = {', '.join(spans)} s{more}"
+
+
 def forces_figure(res, title: str = "", member: int = 0) -> Figure | None:
     """Real vs predicted force (f_hat + mu, +-2 sigma) per disturbed agent.
 
@@ -299,8 +314,8 @@ def forces_figure(res, title: str = "", member: int = 0) -> Figure | None:
             ax.set_ylim(y_lo, y_hi)
             name = f"agent {i + 1}: f_{AXES[c]}"
             off = np.flatnonzero((lo < y_lo) | (hi > y_hi))  # the axis is the forces'
-            if off.size:  # the early transient, said where it leaves the axis
-                name += f"; off the axis until t = {t[off[-1]]:.3g} s"
+            if off.size:  # the early transient (or any excursion), said where it leaves the axis
+                name += f"; off the axis at {_spans(t, off)}"
             ax.set(title=name, ylabel=f"f_{AXES[c]} [{ACCELERATION}]")
             ax.title.set_fontsize(9)
             ax.set_xlabel("t [s]")

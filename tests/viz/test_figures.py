@@ -74,13 +74,17 @@ def test_the_forces_scale_leaves_out_the_prediction_before_any_data():
 
 @pytest.mark.parametrize(("spike", "title"), [
     (None, "agent 1: f_x"),  # nothing leaves the axis
-    ("band", "agent 1: f_x; off the axis until t = 0.3 s"),  # +-2 sigma wider than the forces
-    ("mean", "agent 1: f_x; off the axis until t = 0.2 s"),  # the prediction before data
+    ("band", "agent 1: f_x; off the axis at t = 0.1-0.3 s"),  # +-2 sigma wider than the forces
+    ("mean", "agent 1: f_x; off the axis at t = 0-0.2 s"),  # the prediction before data
+    ("late", "agent 1: f_x; off the axis at t = 0.6-0.7 s"),  # a mid-run excursion alone
+    ("two", "agent 1: f_x; off the axis at t = 0.1, 0.6-0.7 s"),
+    ("three", "agent 1: f_x; off the axis at t = 0.1, 0.4 s and 1 more"),
 ])  # fmt: skip
-def test_a_forces_panel_says_until_when_its_prediction_leaves_the_axis(spike, title):
+def test_a_forces_panel_says_when_its_prediction_leaves_the_axis(spike, title):
     """The y range is the forces' (:func:`figures._force_limits`); where the prediction or its
-    +-2 sigma band leaves it (an early transient), the panel's title gives the last such
-    record's time."""
+    +-2 sigma band leaves it (an early transient, or a later excursion), the panel's title
+    gives the times of those records, span by span: a mid-run excursion does not read as if
+    it lasted from the start."""
     import torch
 
     t = torch.linspace(0.0, 1.0, 11, dtype=torch.float64)
@@ -88,6 +92,12 @@ def test_a_forces_panel_says_until_when_its_prediction_leaves_the_axis(spike, ti
     mu, sd = f.clone(), torch.full_like(f, 1e-3)
     if spike == "band":
         sd[1:4] = 10.0  # up to t = 0.3 s
+    elif spike == "late":
+        sd[6:8] = 10.0
+    elif spike == "two":
+        sd[1], sd[6:8] = 10.0, 10.0
+    elif spike == "three":
+        sd[1], sd[4], sd[9] = 10.0, 10.0, 10.0
     elif spike == "mean":  # f = 300: the prediction's 0 before its first data (t = 0.3 s)
         f, mu = 300.0 * f, 300.0 * mu
         mu[:3] = 0.0

@@ -57,6 +57,7 @@ from flockgp.bound import report as bound_report
 from flockgp.cli import callbacks, configs
 from flockgp.cli.help import GROUPS
 from flockgp.cli.messages import end_line, label, run_tag, start_line
+from flockgp.disturbances import Disturbance
 from flockgp.errors import (
     Interrupted,
     ParameterError,
@@ -66,6 +67,7 @@ from flockgp.errors import (
 )
 from flockgp.gp.fit import ITERS_WHY, MAX_ITERS
 from flockgp.gp.learner import BUDGET_WHY, sample_steps
+from flockgp.graphs import Framework
 from flockgp.integrate import record_count
 from flockgp.metrics import summary
 from flockgp.monitor import hold_interrupts, left_signal
@@ -367,33 +369,50 @@ def run_variants(cfg: DictConfig, progress: bool = False, out_dir=None) -> dict[
     threads = runtime.apply_threads(cfg.get("threads", "auto"), graph.n * sim.batch)
     title = label(cfg, graph, dist.name, compare=others)
     log.info(start_line(f"{title}; {threads} thread(s)", out_dir))
+    setting = _Setting(cfg, sim, graph, dist, bound, threads, progress)
     runs: dict[str, VariantRun] = {}
     with hold_interrupts() as hold:  # a signal between loops stops the next, keeping those done
         for ctrl in ctrls.values():
-            if not _run_variant(cfg, ctrl, sim, graph, dist, bound, threads, progress, runs, hold):
+            runs[ctrl.name] = run = setting.run(ctrl, hold)
+            if run.result.status == "interrupted":  # Ctrl-C or SIGTERM: no further variant
                 break
     return runs
 
 
-def _run_variant(cfg, ctrl, sim, graph, dist, bound, threads, progress, runs, hold) -> bool:
-    """Simulate one controller of :func:`run_variants` into ``runs``; False where it was
-    interrupted (no further variant runs)."""
-    res = simulate(graph, ctrl, dist, sim, seed=int(cfg.seed), progress=progress)
-    hold.arm()  # a loop finished: a signal from here on stops the next one, keeping this
-    metrics = summary(res, settle_tol=cfg.settle_tol)
-    metrics.update(graph=graph.name, disturbance=dist.name, n=graph.n, threads=threads)
-    arrays = None
-    if ctrl.learner is not None:
-        metrics["gp"] = gp_report(ctrl.learner)[0]
-        if bound is not None:  # Theorem 1's guarantee (flockgp.bound): ok runs that learned
-            done = res.status == "ok" and ctrl.learner.switches > 0  # a fitted GP
-            metrics["bound"], arrays = (
-                (None, None)
-                if not done
-                else bound_report(ctrl.learner, res, graph, ctrl, bound, disturbance=dist)
-            )
-    runs[ctrl.name] = VariantRun(res, metrics, ctrl, arrays)
-    return res.status != "interrupted"  # Ctrl-C or SIGTERM: no further variant
+@dataclasses.dataclass(frozen=True)
+class _Setting:
+    """What the variants of :func:`run_variants` share: the config, the simulation, the
+    framework, the disturbance, the guarantee's settings (None: no guarantee), the threads
+    and whether to show progress."""
+
+    cfg: DictConfig
+    sim: SimConfig
+    graph: Framework
+    dist: Disturbance
+    bound: object | None
+    threads: int
+    progress: bool
+
+    def run(self, ctrl, hold) -> VariantRun:
+        """Simulate the controller ``ctrl`` and summarize it: metrics, and for a learner its
+        GP report and, for an ok run that learned, Theorem 1's guarantee. ``hold`` (of
+        :func:`flockgp.monitor.hold_interrupts`) is armed once the loop has finished."""
+        cfg, graph, dist = self.cfg, self.graph, self.dist
+        res = simulate(graph, ctrl, dist, self.sim, seed=int(cfg.seed), progress=self.progress)
+        hold.arm()  # a loop finished: a signal from here on stops the next one, keeping this
+        metrics = summary(res, settle_tol=cfg.settle_tol)
+        metrics.update(graph=graph.name, disturbance=dist.name, n=graph.n, threads=self.threads)
+        arrays = None
+        if ctrl.learner is not None:
+            metrics["gp"] = gp_report(ctrl.learner)[0]
+            if self.bound is not None:  # Theorem 1's guarantee (flockgp.bound)
+                done = res.status == "ok" and ctrl.learner.switches > 0  # a fitted GP
+                metrics["bound"], arrays = (
+                    (None, None)
+                    if not done
+                    else bound_report(ctrl.learner, res, graph, ctrl, self.bound, disturbance=dist)
+                )
+        return VariantRun(res, metrics, ctrl, arrays)
 
 
 def run_config(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:

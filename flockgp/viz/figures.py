@@ -48,6 +48,9 @@ VARIANT_STYLE = {
 }
 #: above this many agents, paths are thin and agents are not listed in the legend
 MANY_AGENTS = 10
+#: a forces panel's title joins the times where its prediction leaves the axis into windows
+#: wherever they are less than this fraction of the run apart (an early transient: one window)
+OFF_AXIS_GAP = 0.05
 
 
 def _style(name: str) -> tuple[str, str]:
@@ -265,11 +268,11 @@ def _force_limits(real: np.ndarray, predicted: np.ndarray) -> tuple[float, float
     return lo - pad, hi + pad
 
 
-def _spans(t: np.ndarray, index: np.ndarray, most: int = 2) -> str:
-    """The times of the records ``index`` (sorted, nonempty) as their runs of consecutive
-    records, "t = a-b s" (a lone record: "t = a s"), the first ``most`` of them and how many
-    more."""
-    breaks = np.flatnonzero(np.diff(index) > 1)
+def _spans(t: np.ndarray, index: np.ndarray, gap: float = 0.0, most: int = 2) -> str:
+    """The times of the records ``index`` (sorted, nonempty) as windows "t = a-b s" (a lone
+    record: "t = a s"), runs of records less than ``gap`` apart in time joined into one, the
+    first ``most`` windows and how many more."""
+    breaks = np.flatnonzero(t[index[1:]] - t[index[:-1]] > max(gap, 0.0) + _spacing(t))
     starts = np.concatenate(([index[0]], index[breaks + 1]))
     ends = np.concatenate((index[breaks], [index[-1]]))
     spans = [
@@ -278,6 +281,11 @@ def _spans(t: np.ndarray, index: np.ndarray, most: int = 2) -> str:
     ]
     more = f" and {len(starts) - most} more" if len(starts) > most else ""
     return f"t = {', '.join(spans)} s{more}"
+
+
+def _spacing(t: np.ndarray) -> float:
+    """A record spacing with margin: records closer than this are consecutive."""
+    return 1.5 * float(np.max(np.diff(t))) if t.size > 1 else 0.0
 
 
 def forces_figure(res, title: str = "", member: int = 0) -> Figure | None:
@@ -315,7 +323,7 @@ def forces_figure(res, title: str = "", member: int = 0) -> Figure | None:
             name = f"agent {i + 1}: f_{AXES[c]}"
             off = np.flatnonzero((lo < y_lo) | (hi > y_hi))  # the axis is the forces'
             if off.size:  # the early transient (or any excursion), said where it leaves the axis
-                name += f"; off the axis at {_spans(t, off)}"
+                name += f"; off the axis in {_spans(t, off, gap=OFF_AXIS_GAP * (t[-1] - t[0]))}"
             ax.set(title=name, ylabel=f"f_{AXES[c]} [{ACCELERATION}]")
             ax.title.set_fontsize(9)
             ax.set_xlabel("t [s]")

@@ -74,11 +74,11 @@ def test_the_forces_scale_leaves_out_the_prediction_before_any_data():
 
 @pytest.mark.parametrize(("spike", "title"), [
     (None, "agent 1: f_x"),  # nothing leaves the axis
-    ("band", "agent 1: f_x; off the axis at t = 0.1-0.3 s"),  # +-2 sigma wider than the forces
-    ("mean", "agent 1: f_x; off the axis at t = 0-0.2 s"),  # the prediction before data
-    ("late", "agent 1: f_x; off the axis at t = 0.6-0.7 s"),  # a mid-run excursion alone
-    ("two", "agent 1: f_x; off the axis at t = 0.1, 0.6-0.7 s"),
-    ("three", "agent 1: f_x; off the axis at t = 0.1, 0.4 s and 1 more"),
+    ("band", "agent 1: f_x; off the axis in t = 0.1-0.3 s"),  # +-2 sigma wider than the forces
+    ("mean", "agent 1: f_x; off the axis in t = 0-0.2 s"),  # the prediction before data
+    ("late", "agent 1: f_x; off the axis in t = 0.6-0.7 s"),  # a mid-run excursion alone
+    ("two", "agent 1: f_x; off the axis in t = 0.1, 0.6-0.7 s"),
+    ("three", "agent 1: f_x; off the axis in t = 0.1, 0.4 s and 1 more"),
 ])  # fmt: skip
 def test_a_forces_panel_says_when_its_prediction_leaves_the_axis(spike, title):
     """The y range is the forces' (:func:`figures._force_limits`); where the prediction or its
@@ -104,6 +104,22 @@ def test_a_forces_panel_says_when_its_prediction_leaves_the_axis(spike, title):
     res = SimpleNamespace(f_true=f, f_pred=mu, f_std=sd, t=t, q=torch.zeros(11, 1, 1, 1))
     fig = figures.forces_figure(res, "t")
     assert fig.axes[0].get_title() == title
+
+
+@pytest.mark.parametrize(("index", "gap", "expected"), [
+    ([3], 0.0, "t = 0.3 s"),
+    ([0, 1, 2, 5, 6], 0.0, "t = 0-0.2, 0.5-0.6 s"),
+    ([0, 1, 2, 5, 6], 0.25, "t = 0-0.6 s"),  # 0.3 s apart: joined
+    ([0, 1, 2, 5, 6, 120], 1.0, "t = 0-0.6, 12 s"),
+    ([0, 4, 8, 12, 150], 0.0, "t = 0, 0.4 s and 3 more"),
+])  # fmt: skip
+def test_off_axis_records_are_told_as_windows(index, gap, expected):
+    """Records 0.1 s apart: consecutive ones form a window, and windows closer than ``gap``
+    join; the first two are named, then how many more."""
+    import numpy as np
+
+    t = np.arange(201) * 0.1
+    assert figures._spans(t, np.array(index), gap=gap) == expected
 
 
 def test_u_and_f_are_told_apart_in_the_legend(runs):

@@ -96,7 +96,8 @@ class FitOptions:
         iters: iterations of the first fit.
         lr: Adam's step size, None: ``ADAM_LR``; L-BFGS's first trial step's length in its
             coordinates, None: ``LBFGS_FIRST_STEP`` (:func:`flockgp.gp.lbfgs.batched_lbfgs`).
-            Resolved at construction: the attribute holds the number used.
+            :attr:`step_size` is the number used (None stays None, so that
+            ``dataclasses.replace`` with another optimizer takes that optimizer's).
         warm_iters: iterations of each later fit; None: ``iters``.
         members: K (exact GP only): fit the hyperparameters of batch members 0..K-1 only,
             each its own, and give member b those of member b mod K (the members of a batch
@@ -119,14 +120,20 @@ class FitOptions:
         self.iters = check_count("iters", self.iters, most=MAX_ITERS, why=ITERS_WHY)
         if self.members is not None:
             self.members = check_count("members", self.members)
-        if self.lr is None:
-            self.lr = ADAM_LR if self.optimizer is Optimizer.adam else LBFGS_FIRST_STEP
-        self.lr = check_positive("lr", self.lr)
+        if self.lr is not None:
+            self.lr = check_positive("lr", self.lr)
         self.warm_iters = (
             self.iters
             if self.warm_iters is None
             else check_count("warm_iters", self.warm_iters, most=MAX_ITERS, why=ITERS_WHY)
         )
+
+    @property
+    def step_size(self) -> float:
+        """The step size used: ``lr``, or the optimizer's (``ADAM_LR``, ``LBFGS_FIRST_STEP``)."""
+        if self.lr is not None:
+            return self.lr
+        return ADAM_LR if self.optimizer is Optimizer.adam else LBFGS_FIRST_STEP
 
 
 def positive_flags(modules: Iterable[torch.nn.Module], params: list[Tensor]) -> list[bool]:
@@ -208,13 +215,15 @@ def minimize(
             value.backward()
             return value
 
-        opt = torch.optim.Adam(params, lr=options.lr)
+        opt = torch.optim.Adam(params, lr=options.step_size)
         for _ in range(iters):
             if STOP.is_set():  # the run is stopping (a SIGINT or SIGTERM)
                 break
             opt.step(closure)
     else:
-        batched_lbfgs(params, loss, tuple(batch_shape), options.lr, iters, subsets, positive, group)
+        batched_lbfgs(
+            params, loss, tuple(batch_shape), options.step_size, iters, subsets, positive, group
+        )
     return time.perf_counter() - start
 
 

@@ -446,6 +446,13 @@ def test_a_fit_ends_at_the_iteration_after_a_stop(optimizer, stop_after):
     ],
 )
 def test_fit_lr_default_is_the_optimizers(optimizer, lr, expected):
-    """gp.fit.lr null: Adam's 0.05, L-BFGS's unit first step (L-BFGS-B's); a given lr is kept."""
+    """gp.fit.lr null: Adam's 0.05, L-BFGS's unit first step (L-BFGS-B's); a given lr is kept,
+    and a null one stays null through ``dataclasses.replace`` with the other optimizer."""
+    import dataclasses
+
     assert (ADAM_LR, LBFGS_FIRST_STEP) == (0.05, 1.0)
-    assert FitOptions(optimizer=optimizer, lr=lr).lr == expected
+    options = FitOptions(optimizer=optimizer, lr=lr)
+    assert options.lr == lr and options.step_size == expected
+    other = "adam" if optimizer == "lbfgs" else "lbfgs"
+    swapped = dataclasses.replace(options, optimizer=other).step_size
+    assert swapped == (lr if lr is not None else FitOptions(optimizer=other).step_size)

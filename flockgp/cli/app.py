@@ -656,10 +656,18 @@ def _check_groups(overrides) -> None:
     dropped = _dropped(overrides)
     if dropped is not None:
         raise ConfigError(dropped, None, DROP_WHY)
-    for o in overrides:  # `~figures`, `~compare=[nominal]`: read later, where the run fails
-        key = o.partition("=")[0]
-        if key.startswith("~") and key[1:] in RUN_KEYS:
-            raise ConfigError(key[1:], None, KEY_DROP_WHY)
+    for key, _, _ in _drops(overrides):  # `~figures`, `~compare=[nominal]`: read later
+        if key in RUN_KEYS:
+            raise ConfigError(key, None, KEY_DROP_WHY)
+
+
+def _drops(overrides):
+    """The overrides that drop a key or group, ``~key`` or ``~key=value``, as (key without
+    the ``~``, whether a value is given, the value)."""
+    for o in overrides:
+        key, sep, value = o.partition("=")
+        if key.startswith("~"):
+            yield key[1:], bool(sep), value
 
 
 def _dropped(overrides, any_option: bool = True) -> str | None:
@@ -667,11 +675,9 @@ def _dropped(overrides, any_option: bool = True) -> str | None:
     (``~disturbance=null`` as a sweep writes it), or with ``any_option`` also
     ``~disturbance=<option>``, which drops the group where that option is the chosen one."""
     found = None
-    for o in overrides:
-        key, sep, value = o.partition("=")
-        if key.startswith("~") and key[1:] in REQUIRED_GROUPS:
-            if any_option or not sep or value == "null":
-                found = key[1:]
+    for key, given, value in _drops(overrides):
+        if key in REQUIRED_GROUPS and (any_option or not given or value == "null"):
+            found = key
     return found
 
 

@@ -23,8 +23,8 @@ fit:                 # the hyperparameter fits
   _target_: flockgp.gp.fit.FitOptions
   optimizer: adam    # adam | lbfgs
   iters: 100         # optimizer iterations of the first fit (at most 100000)
-  lr: null           # adam: the step size (null: 0.05); lbfgs: the first trial step's length
-                     # in log coordinates (null: 1, L-BFGS-B's)
+  lr: null           # adam: the step size (null: 0.05); lbfgs: the first trial step's length,
+                     # log coordinates for positive hyperparameters (null: 1, L-BFGS-B's)
   warm_iters: 20     # iterations of later fits, warm-started from the last hyperparameters (<= 100000)
   members: null      # K (exact GP): fit batch members 0..K-1 only, member b takes member b mod K's
                      # hyperparameters (a fit's cost stops growing with sim.batch); null: each its own

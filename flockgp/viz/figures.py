@@ -13,6 +13,8 @@ one (png, pdf or svg by the suffix).
 
 from __future__ import annotations
 
+import math
+
 import matplotlib
 import numpy as np
 import torch
@@ -270,22 +272,25 @@ def _force_limits(real: np.ndarray, predicted: np.ndarray) -> tuple[float, float
 
 def _spans(t: np.ndarray, index: np.ndarray, gap: float = 0.0, most: int = 2) -> str:
     """The times of the records ``index`` (sorted, nonempty) as windows "t = a-b s" (a lone
-    record: "t = a s"), runs of records less than ``gap`` apart in time joined into one, the
-    first ``most`` windows and how many more."""
-    breaks = np.flatnonzero(t[index[1:]] - t[index[:-1]] > max(gap, 0.0) + _spacing(t))
+    record: "t = a s"): consecutive records form a window, and windows at most ``gap`` apart
+    join (records are consecutive when closer than 1.5 median spacings of ``t``). The first
+    ``most`` windows are named, then how many more; the times have the decimals of the
+    records' spacing."""
+    spacing = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    breaks = np.flatnonzero(t[index[1:]] - t[index[:-1]] > max(gap, 0.0) + 1.5 * spacing)
     starts = np.concatenate(([index[0]], index[breaks + 1]))
     ends = np.concatenate((index[breaks], [index[-1]]))
+    places = min(6, max(0, math.ceil(-math.log10(spacing)))) if spacing > 0 else 3
+
+    def at(k) -> str:
+        return f"{t[k]:.{places}f}".rstrip("0").rstrip(".") if places else f"{t[k]:.0f}"
+
     spans = [
-        f"{t[a]:.3g}-{t[b]:.3g}" if b > a else f"{t[a]:.3g}"
+        f"{at(a)}-{at(b)}" if b > a else at(a)
         for a, b in zip(starts[:most], ends[:most], strict=True)
     ]
     more = f" and {len(starts) - most} more" if len(starts) > most else ""
     return f"t = {', '.join(spans)} s{more}"
-
-
-def _spacing(t: np.ndarray) -> float:
-    """A record spacing with margin: records closer than this are consecutive."""
-    return 1.5 * float(np.max(np.diff(t))) if t.size > 1 else 0.0
 
 
 def forces_figure(res, title: str = "", member: int = 0) -> Figure | None:
@@ -321,9 +326,13 @@ def forces_figure(res, title: str = "", member: int = 0) -> Figure | None:
             y_lo, y_hi = _force_limits(f[:, i, c], mu[:, i, c])
             ax.set_ylim(y_lo, y_hi)
             name = f"agent {i + 1}: f_{AXES[c]}"
-            off = np.flatnonzero((lo < y_lo) | (hi > y_hi))  # the axis is the forces'
-            if off.size:  # the early transient (or any excursion), said where it leaves the axis
-                name += f"; off the axis in {_spans(t, off, gap=OFF_AXIS_GAP * (t[-1] - t[0]))}"
+            # the axis is the forces': where the prediction or its band leaves it (or is not
+            # finite: a diverged run's last records), the title says when, on a line of its own
+            shown = np.isfinite(lo) & np.isfinite(hi)
+            off = np.flatnonzero(~shown | (lo < y_lo) | (hi > y_hi))
+            if off.size:
+                gap = OFF_AXIS_GAP * (t[-1] - t[0])  # the first window, and how many more
+                name += f"\noff the axis in {_spans(t, off, gap=gap, most=1)}"
             ax.set(title=name, ylabel=f"f_{AXES[c]} [{ACCELERATION}]")
             ax.title.set_fontsize(9)
             ax.set_xlabel("t [s]")

@@ -74,11 +74,12 @@ def test_the_forces_scale_leaves_out_the_prediction_before_any_data():
 
 @pytest.mark.parametrize(("spike", "title"), [
     (None, "agent 1: f_x"),  # nothing leaves the axis
-    ("band", "agent 1: f_x; off the axis in t = 0.1-0.3 s"),  # +-2 sigma wider than the forces
-    ("mean", "agent 1: f_x; off the axis in t = 0-0.2 s"),  # the prediction before data
-    ("late", "agent 1: f_x; off the axis in t = 0.6-0.7 s"),  # a mid-run excursion alone
-    ("two", "agent 1: f_x; off the axis in t = 0.1, 0.6-0.7 s"),
-    ("three", "agent 1: f_x; off the axis in t = 0.1, 0.4 s and 1 more"),
+    ("band", "agent 1: f_x\noff the axis in t = 0.1-0.3 s"),  # +-2 sigma wider than the forces
+    ("mean", "agent 1: f_x\noff the axis in t = 0-0.2 s"),  # the prediction before data
+    ("late", "agent 1: f_x\noff the axis in t = 0.6-0.7 s"),  # a mid-run excursion alone
+    ("two", "agent 1: f_x\noff the axis in t = 0.1 s and 1 more"),
+    ("three", "agent 1: f_x\noff the axis in t = 0.1 s and 2 more"),
+    ("nan", "agent 1: f_x\noff the axis in t = 0.9-1 s"),  # a diverged run's last records
 ])  # fmt: skip
 def test_a_forces_panel_says_when_its_prediction_leaves_the_axis(spike, title):
     """The y range is the forces' (:func:`figures._force_limits`); where the prediction or its
@@ -98,6 +99,8 @@ def test_a_forces_panel_says_when_its_prediction_leaves_the_axis(spike, title):
         sd[1], sd[6:8] = 10.0, 10.0
     elif spike == "three":
         sd[1], sd[4], sd[9] = 10.0, 10.0, 10.0
+    elif spike == "nan":
+        mu[9:] = float("nan")
     elif spike == "mean":  # f = 300: the prediction's 0 before its first data (t = 0.3 s)
         f, mu = 300.0 * f, 300.0 * mu
         mu[:3] = 0.0
@@ -106,19 +109,21 @@ def test_a_forces_panel_says_when_its_prediction_leaves_the_axis(spike, title):
     assert fig.axes[0].get_title() == title
 
 
-@pytest.mark.parametrize(("index", "gap", "expected"), [
-    ([3], 0.0, "t = 0.3 s"),
-    ([0, 1, 2, 5, 6], 0.0, "t = 0-0.2, 0.5-0.6 s"),
-    ([0, 1, 2, 5, 6], 0.25, "t = 0-0.6 s"),  # 0.3 s apart: joined
-    ([0, 1, 2, 5, 6, 120], 1.0, "t = 0-0.6, 12 s"),
-    ([0, 4, 8, 12, 150], 0.0, "t = 0, 0.4 s and 3 more"),
+@pytest.mark.parametrize(("index", "gap", "expected", "spacing"), [
+    ([3], 0.0, "t = 0.3 s", 0.1),
+    ([0, 1, 2, 5, 6], 0.0, "t = 0-0.2, 0.5-0.6 s", 0.1),
+    ([0, 1, 2, 5, 6], 0.25, "t = 0-0.6 s", 0.1),  # 0.3 s apart: joined
+    ([0, 1, 2, 5, 6, 120], 1.0, "t = 0-0.6, 12 s", 0.1),
+    ([0, 4, 8, 12, 150], 0.0, "t = 0, 0.4 s and 3 more", 0.1),
+    ([1000, 1001, 1002], 0.0, "t = 10-10.02 s", 0.01),  # the spacing's decimals
+    ([1234, 1235, 1240], 5.0, "t = 1234-1240 s", 1.0),
 ])  # fmt: skip
-def test_off_axis_records_are_told_as_windows(index, gap, expected):
-    """Records 0.1 s apart: consecutive ones form a window, and windows closer than ``gap``
-    join; the first two are named, then how many more."""
+def test_off_axis_records_are_told_as_windows(index, gap, expected, spacing):
+    """Records ``spacing`` apart: consecutive ones form a window, and windows at most ``gap``
+    apart join; the first two are named, then how many more, to the spacing's decimals."""
     import numpy as np
 
-    t = np.arange(201) * 0.1
+    t = np.arange(2001) * spacing
     assert figures._spans(t, np.array(index), gap=gap) == expected
 
 

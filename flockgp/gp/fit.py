@@ -42,7 +42,8 @@ ITERS_WHY = "iterations of one fit"
 #: Adam's step size where ``gp.fit.lr`` is null
 ADAM_LR = 0.05
 #: L-BFGS's first trial step's length where ``gp.fit.lr`` is null: L-BFGS-B's unit step
-#: (its first step is 1 / |g|_2 times -g), a factor of e in a hyperparameter's log coordinate
+#: (its first step is 1 / |g|_2 times -g), at most a factor of e in any positive
+#: hyperparameter (they move in log coordinates)
 LBFGS_FIRST_STEP = 1.0
 
 

@@ -31,6 +31,7 @@ __all__ = [
     "batched_lbfgs",
     "closed_form_kernel",
     "exact_mll",
+    "import_optimizers",
     "minimize",
     "positive_flags",
 ]
@@ -135,6 +136,20 @@ class FitOptions:
         if self.lr is not None:
             return self.lr
         return ADAM_LR if self.optimizer is Optimizer.adam else LBFGS_FIRST_STEP
+
+
+def import_optimizers(options: FitOptions) -> None:
+    """Import what the optimizer's first construction imports, before a fit's clock starts.
+
+    torch's optimizers import ``torch._dynamo`` on first use (about a second), which a
+    sweep's first job would otherwise report as fit time. L-BFGS
+    (:func:`flockgp.gp.lbfgs.batched_lbfgs`) uses no torch optimizer and imports nothing.
+
+    Args:
+        options: the fit's options.
+    """
+    if options.optimizer is Optimizer.adam:
+        import torch._dynamo  # noqa: F401 - torch.optim.Optimizer.__init__ imports it
 
 
 def positive_flags(modules: Iterable[torch.nn.Module], params: list[Tensor]) -> list[bool]:

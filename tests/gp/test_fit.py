@@ -456,3 +456,34 @@ def test_fit_lr_default_is_the_optimizers(optimizer, lr, expected):
     other = "adam" if optimizer == "lbfgs" else "lbfgs"
     swapped = dataclasses.replace(options, optimizer=other).step_size
     assert swapped == (lr if lr is not None else FitOptions(optimizer=other).step_size)
+
+
+@pytest.mark.parametrize("optimizer", ["adam", "lbfgs"])
+def test_a_first_fit_is_timed_without_the_optimizers_import(optimizer):
+    """torch's optimizers import torch._dynamo on first construction (about a second): a
+    process's first Adam fit imports it before its clock starts (a sweep's first job reported
+    it as fit time); L-BFGS, which uses no torch optimizer, imports nothing."""
+    import subprocess
+    import sys
+
+    code = f"""
+import sys
+import torch
+from flockgp.gp import Exact, FitOptions, GPLearner
+import flockgp.gp.model as model_module
+assert "torch._dynamo" not in sys.modules, "imported before any fit"
+seen = []
+real = model_module.minimize
+def minimize(*args, **kwargs):
+    seen.append("torch._dynamo" in sys.modules)
+    return real(*args, **kwargs)
+model_module.minimize = minimize
+learner = GPLearner(budget=8, model=Exact, fit=FitOptions(optimizer="{optimizer}", iters=2))
+learner.bind(2, 1, 2)
+X = torch.randn(2, 1, 8, 2, dtype=torch.float64)
+learner.fit_offline(X, torch.randn(2, 1, 8, 2, dtype=torch.float64))
+print(seen)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == ("[True]" if optimizer == "adam" else "[False]")

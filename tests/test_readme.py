@@ -8,6 +8,7 @@ python block runs as written.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import re
 import shlex
@@ -43,6 +44,14 @@ def _commands() -> list[str]:
     return out
 
 
+def _installed(module: str) -> bool:
+    """Whether ``module`` (dotted) can be imported, its parent packages included."""
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:  # a parent package is missing
+        return False
+
+
 COMMANDS = _commands()
 PYTHON = list(dict.fromkeys(body for lang, body in BLOCKS if lang == "python"))
 README_COMMANDS = [c for c in COMMANDS if c in README]
@@ -73,6 +82,8 @@ def test_the_python_example_binds_its_shapes_once():
 @pytest.mark.slow
 @pytest.mark.parametrize("command", COMMANDS)
 def test_readme_command_runs(command, tmp_path):
+    if "joblib" in command and not _installed("hydra_plugins.hydra_joblib_launcher"):
+        pytest.skip("Hydra's joblib launcher is the [cluster] extra: pip install -e '.[cluster]'")
     args = shlex.split(command)[3:]  # after `python -m flockgp.run`
     if "--config-dir" in args:  # the README's yaml recipe, saved where it says
         (yaml,) = [b for lang, b in BLOCKS if lang == "yaml" and "mine.yaml" in b]

@@ -222,7 +222,7 @@ def bench(size: str, m: int) -> list[Row]:
     from threadpoolctl import threadpool_limits
 
     n_test = pick(size, 20, 200, 200)
-    reps = pick(size, 1, 2, 3 if m <= 200 else 1)
+    reps = pick(size, 1, 2, 3)  # full: a median of 3 at every m (one fit of m = 500 moved 1.7x)
     calls = pick(size, 20, 200, 500)
     iters = pick(size, 10, 100, 100)  # the default 100 Adam iterations; tiny: a test's time
     data = make_data(m, n_test)

@@ -51,7 +51,7 @@ VARIANT_STYLE = {
 #: above this many agents, paths are thin and agents are not listed in the legend
 MANY_AGENTS = 10
 #: a forces panel's title joins the times where its prediction leaves the axis into windows
-#: wherever they are less than this fraction of the run apart (an early transient: one window)
+#: wherever they are at most this fraction of the run apart (an early transient: one window)
 OFF_AXIS_GAP = 0.05
 
 
@@ -331,7 +331,8 @@ def forces_figure(res, title: str = "", member: int = 0) -> Figure | None:
             shown = np.isfinite(lo) & np.isfinite(hi)
             off = np.flatnonzero(~shown | (lo < y_lo) | (hi > y_hi))
             if off.size:
-                gap = OFF_AXIS_GAP * (t[-1] - t[0])  # the first window, and how many more
+                gap = OFF_AXIS_GAP * (t[-1] - t[0])
+                # the first window and how many more: a longer title runs into its neighbour's
                 name += f"\noff the axis in {_spans(t, off, gap=gap, most=1)}"
             ax.set(title=name, ylabel=f"f_{AXES[c]} [{ACCELERATION}]")
             ax.title.set_fontsize(9)

@@ -80,8 +80,16 @@ def _ratios(main: dict, nominal: dict) -> str:
         a, b = main.get(key), nominal.get(key)
         if a is not None and b is not None and a > 0 and b > 0:
             r = b / a
-            out.append(f"{name} {r:.3g}x lower" if r >= 1 else f"{name} {1 / r:.3g}x higher")
+            out.append(
+                f"{name} {_times(r)}x lower" if r >= 1 else f"{name} {_times(1 / r)}x higher"
+            )
     return ", ".join(out)
+
+
+def _times(r: float) -> str:
+    """A ratio r >= 1 to 3 digits; near 1, to the two decimals that tell it from 1 (1.02, not
+    1; 1.00 where it is within 0.5%)."""
+    return f"{r:.2f}" if r < 1.995 else f"{r:.3g}"
 
 
 def end_line(metrics: dict, out_dir, elapsed: float | None = None) -> str:
@@ -103,6 +111,9 @@ def end_line(metrics: dict, out_dir, elapsed: float | None = None) -> str:
         )
         if m.get("force_error_relative") is not None and m.get("gp") is not None:
             text += f", force error {100 * m['force_error_relative']:.2g}%"
+        gp = m.get("gp") or {}
+        if gp.get("m") is not None and gp.get("budget") is not None and gp["m"] < gp["budget"]:
+            text += f", budget not filled ({gp['m']} of {gp['budget']} points)"
         if m.get("status", "ok") != "ok":
             text += f" ({m['status']})"
         parts.append(text)

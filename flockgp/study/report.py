@@ -36,6 +36,7 @@ from flockgp.errors import OneLineParser, ParameterError
 from flockgp.study.values import shown, sort_key
 
 __all__ = [
+    "BUDGET_KEYS",
     "DEFAULT_KEYS",
     "POLICY_KEYS",
     "LABELS",
@@ -46,14 +47,17 @@ __all__ = [
     "check_keys",
     "check_one_sweep",
     "collect",
+    "fixed_overrides",
     "jobs",
     "main",
     "markdown",
     "objectives",
+    "scenarios",
     "sweep_id",
     "sweep_state",
     "sweeps_below",
     "table_csv",
+    "unfilled",
     "write",
 ]
 
@@ -75,10 +79,13 @@ LABELS = {
     "lyapunov_normalized_final": "V/V(0) final",
     "gp.switches": "switches",
     "gp.last_switch_time": "last switch (s)",
+    "gp.m": "points m",
 }
 #: added to the report of a sweep that varies the data policy (``gp/data`` or a
 #: ``gp.data.*`` key): Assumption 2's count of data switches and the time of the last
 POLICY_KEYS = ("gp.switches", "gp.last_switch_time")
+#: added to the report of a sweep that varies the budget: the data width the runs reached
+BUDGET_KEYS = ("gp.m",)
 #: override keys that are not part of a setting: the seed pools, the others change no result
 NOT_A_SETTING = ("seed", "resume", "progress", "verbose", "figures", "figure_format")
 NOMINAL = "nominal"
@@ -457,16 +464,8 @@ def markdown(sweep_dir, all_jobs, swept, rows, keys, labels: dict, expected=None
     of = f" of {expected} expected" if expected else ""
     live = [j for j in all_jobs if j.status != "stale"]
     stale = len(all_jobs) - len(live)
-    values: dict[str, list[str]] = {}
-    for j in live:
-        for k, v in j.overrides.items():
-            values.setdefault(k, []).append(v)
-    fixed = [  # in every job, with one value
-        f"{k}={v[0]}"
-        for k, v in values.items()
-        if k not in swept and len(v) == len(live) and len(set(v)) == 1
-    ]
-    seeds = sorted(set(values.get("seed", [])), key=sort_key)
+    fixed = fixed_overrides(live, swept)
+    seeds = sorted({j.overrides["seed"] for j in live if "seed" in j.overrides}, key=sort_key)
     lines = [
         f"# Sweep {sweep_dir}",
         "",
@@ -491,6 +490,15 @@ def markdown(sweep_dir, all_jobs, swept, rows, keys, labels: dict, expected=None
         cells += [_cell(r.stats.get(k)) for k in keys]
         cells += [_cell(r.nominal.get(k)) for k in nominal]
         lines.append("| " + " | ".join(map(_md, cells)) + " |")
+    notes = unfilled(rows)
+    if notes:
+        lines += [
+            "",
+            "The budget was not filled (a run takes at most sim.T / gp.schedule.sample_every "
+            "samples; settings that differ only in budgets beyond that hold the same data): "
+            + _md("; ".join(notes))
+            + ".",
+        ]
     bad = [j for j in all_jobs if j.status != "ok" or _variant_failures(j)]
     lines += ["", f"## Jobs not pooled ({len(bad)})", ""]
     if bad:
@@ -500,6 +508,72 @@ def markdown(sweep_dir, all_jobs, swept, rows, keys, labels: dict, expected=None
         ov = " ".join(f"{k}={v}" for k, v in j.overrides.items())
         lines.append(f"| {j.name} | {status} | {_md(ov)} | {_md(j.error or '')} |")
     return "\n".join(lines) + "\n"
+
+
+def fixed_overrides(live: list[Job], swept: list[str]) -> list[str]:
+    """The overrides that every job wrote with one value, as ``key=value``.
+
+    Args:
+        live: the jobs of the sweep (none stale).
+        swept: the swept keys (left out).
+
+    Returns:
+        ``key=value`` in the order the jobs wrote them.
+    """
+    values: dict[str, list[str]] = {}
+    for j in live:
+        for k, v in j.overrides.items():
+            values.setdefault(k, []).append(v)
+    return [
+        f"{k}={v[0]}"
+        for k, v in values.items()
+        if k not in swept and len(v) == len(live) and len(set(v)) == 1
+    ]
+
+
+def scenarios(all_jobs: list[Job]) -> list[str]:
+    """The scenarios the jobs that wrote metrics ran, ``graph <name>, disturbance <name>``.
+
+    Args:
+        all_jobs: the sweep's jobs.
+
+    Returns:
+        The distinct scenarios in job order (none where no job wrote metrics).
+    """
+    found = []
+    for j in all_jobs:
+        if j.metrics and j.status != "stale":
+            one = f"graph {j.metrics.get('graph')}, disturbance {j.metrics.get('disturbance')}"
+            found += [] if one in found else [one]
+    return found
+
+
+def unfilled(rows: list[Row]) -> list[str]:
+    """The settings whose runs ended before a data set held the budget.
+
+    A run takes at most its horizon's samples (``sim.T / gp.schedule.sample_every``), so a budget
+    beyond them is never reached, and settings that differ only in such budgets hold the
+    same data: their rows are the same runs.
+
+    Args:
+        rows: the report's rows (:func:`aggregate`).
+
+    Returns:
+        list: a note per such setting (of the runs that ended ok and learned), naming its
+        swept keys, the widest data set of its short runs, their budget and their count.
+    """
+    out = []
+    for r in rows:
+        gps = [j.metrics.get("gp") for j in r.jobs if j.status == "ok"]
+        gps = [g for g in gps if isinstance(g, dict) and _is_number(g.get("m"))]
+        short = [g for g in gps if _is_number(g.get("budget")) and g["m"] < g["budget"]]
+        if short:
+            where = ", ".join(f"{k}={v}" for k, v in r.setting.items()) or "every job"
+            budgets = sorted({int(g["budget"]) for g in short})
+            most = max(int(g["m"]) for g in short)
+            of = "/".join(map(str, budgets))
+            out.append(f"{where}: at most {most} points of {of} ({len(short)} of {len(gps)} runs)")
+    return out
 
 
 def _variant_failures(j) -> list[tuple[str, str]]:
@@ -599,8 +673,10 @@ def write(sweep_dir, keys=DEFAULT_KEYS, figures: bool = True) -> list[Path]:
     sweep = Path(sweep_dir)
     check_one_sweep(sweep)
     all_jobs = jobs(sweep)
-    policy = any(k == "gp/data" or k.startswith("gp.data.") for k in swept_keys(all_jobs))
-    keys = tuple(dict.fromkeys((*keys, *(POLICY_KEYS if policy else ()))))
+    varied = swept_keys(all_jobs)
+    policy = any(k == "gp/data" or k.startswith("gp.data.") for k in varied)
+    budget = BUDGET_KEYS if "gp.budget" in varied else ()
+    keys = tuple(dict.fromkeys((*keys, *(POLICY_KEYS if policy else ()), *budget)))
     swept, rows = aggregate(all_jobs, keys)
     md = markdown(sweep, all_jobs, swept, rows, keys, LABELS, expected_jobs(sweep))
     paths = [_write_text(sweep / "summary.csv", table_csv(swept, rows, keys))]
@@ -608,7 +684,12 @@ def write(sweep_dir, keys=DEFAULT_KEYS, figures: bool = True) -> list[Path]:
     if figures and rows:
         from flockgp.viz.report import save_report_figures
 
-        paths += save_report_figures(sweep, swept, rows, keys, LABELS)
+        live = [j for j in all_jobs if j.status != "stale"]
+        about = "; ".join([*scenarios(live), *fixed_overrides(live, swept)])
+        notes = unfilled(rows)
+        if notes:
+            about += "\nbudget not filled: " + "; ".join(notes)
+        paths += save_report_figures(sweep, swept, rows, keys, LABELS, about)
     for old in (*sweep.glob("summary.png"), *sweep.glob("summary_*.png")):
         if old not in paths:  # an earlier report's figure: it would disagree with the tables
             old.unlink(missing_ok=True)

@@ -9,6 +9,7 @@ left alone, and no display is needed.
 from __future__ import annotations
 
 import math
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -303,7 +304,9 @@ def _panels(rows, layout) -> tuple[int, int, list[tuple[str, list, tuple]]]:
     return len(values[0]), (len(values[1]) if len(keys) == 2 else 1), out
 
 
-def save_report_figures(sweep: Path, swept: list[str], rows, keys, labels: dict) -> list[Path]:
+def save_report_figures(
+    sweep: Path, swept: list[str], rows, keys, labels: dict, about: str = ""
+) -> list[Path]:
     """Write summary_<key>.png for each metric and summary.png with all of them.
 
     Where the swept keys besides x make too many lines for a panel, each value of one of them
@@ -315,6 +318,8 @@ def save_report_figures(sweep: Path, swept: list[str], rows, keys, labels: dict)
         rows: the report's rows.
         keys: the metrics.json keys drawn.
         labels: {key: name} for the titles.
+        about: what every job shares (scenario, fixed overrides, notes), under summary.png's
+            title; lines split by newlines.
 
     Returns:
         The paths written.
@@ -362,9 +367,15 @@ def save_report_figures(sweep: Path, swept: list[str], rows, keys, labels: dict)
         fig.legend(
             handles=handles, loc="outside lower center", ncols=min(4, len(handles)), fontsize=9
         )
-    fig.suptitle(f"{sweep.name}: mean ± std over seeds and batch members", fontsize=11)
+    title = f"{sweep.name}: mean ± std over seeds and batch members"
+    fig.suptitle("\n".join([title, *_wrapped(about, 40 * ncols)]), fontsize=11)
     paths.append(_save(fig, sweep / "summary.png"))
     return paths
+
+
+def _wrapped(text: str, width: int) -> list[str]:
+    """The lines of ``text``, each wrapped at ``width`` characters (at spaces)."""
+    return [w for line in text.splitlines() for w in textwrap.wrap(line, width)]
 
 
 def _shared(panels, keys, colors) -> dict:

@@ -22,6 +22,9 @@ def _metrics(delta: float, drift: float, status: str = "ok", wall: float = 1.0) 
     [
         ((0.2, 10.0), (66.0, 170.0), "learning vs nominal: |delta| 330x lower, drift 17x lower"),
         ((2.0, 10.0), (1.0, 5.0), "learning vs nominal: |delta| 2x higher, drift 2x higher"),
+        # near 1, the decimals that tell the ratio from 1
+        ((82.9, 10.0), (82.8, 10.2), "|delta| 1.00x higher, drift 1.02x lower"),
+        ((1.0, 10.0), (1.5, 19.9), "|delta| 1.50x lower, drift 1.99x lower"),
     ],
 )
 def test_the_end_line_compares_the_main_run_with_the_nominal_law(learning, nominal, want):
@@ -73,3 +76,19 @@ def test_a_run_dir_is_named_by_its_overrides_shortened(overrides, want):
     tag = run_tag(overrides, named=["tetra", "learning"])
     assert tag == want and len(tag) <= 64
     assert all(c.isalnum() or c in "-_.+" for c in tag)
+
+
+@pytest.mark.parametrize(
+    ("gp", "note"),
+    [
+        ({"m": 80, "budget": 200}, ", budget not filled (80 of 200 points)"),
+        ({"m": 200, "budget": 200}, None),
+        ({"m": None, "budget": 200}, None),
+    ],
+)
+def test_the_end_line_says_where_the_budget_was_not_filled(gp, note):
+    metrics = {"controller": "learning", **_metrics(0.2, 10.0), "gp": gp}
+    metrics["force_error_relative"] = 0.016
+    line = end_line(metrics, None)
+    assert "force error 1.6%" in line
+    assert (note in line) if note else "not filled" not in line

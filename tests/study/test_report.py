@@ -269,6 +269,69 @@ def test_a_policy_sweep_reports_the_switches(tmp_path, key, values, policy):
             assert float(rows[v]["gp.last_switch_time_mean"]) == 2.5 * (i + 1)
 
 
+@pytest.mark.parametrize(
+    ("key", "budgets", "widths", "note"),
+    [
+        # T = 2 s at 0.025 s: 80 samples; budgets 200 and 400 both stop at 80 points
+        ("gp.budget", (40, 200, 400), (40, 80, 80),
+         "gp.budget=200: at most 80 points of 200 (2 of 2 runs); gp.budget=400: at most 80 "
+         "points of 400 (2 of 2 runs)"),
+        ("gp.budget", (40, 80), (40, 80), None),  # every budget filled: no note
+        ("kernel", (200, 200), (80, 80),  # not a budget sweep: no column, the note still
+         "kernel=k0: at most 80 points of 200 (2 of 2 runs); kernel=k1: at most 80 points of "
+         "200 (2 of 2 runs)"),
+    ],
+)  # fmt: skip
+def test_a_budget_never_filled_is_said(tmp_path, key, budgets, widths, note):
+    """A sweep of gp.budget reports the data width the runs reached (gp.m); settings whose
+    runs ended short of their budget are named under the table and on summary.png."""
+    num = 0
+    for i, (budget, width) in enumerate(zip(budgets, widths, strict=True)):
+        value = budget if key == "gp.budget" else f"k{i}"
+        for seed in (0, 1):
+            m = run_metrics({"mean_velocity_drift": [1.0 + i, 2.0 + i]}, fit_time=0.5)
+            m.update(graph="tetra", disturbance="tetra")
+            m["gp"].update(m=width, budget=budget)
+            make_job(tmp_path, num, [f"{key}={value}", f"seed={seed}", "sim.T=2"], m)
+            num += 1
+    report.write(tmp_path, figures=False)
+    rows = {r[key]: r for r in csv.DictReader((tmp_path / "summary.csv").open())}
+    md = (tmp_path / "summary.md").read_text()
+    budget_sweep = key == "gp.budget"
+    assert ("| points m |" in md) is budget_sweep
+    if budget_sweep:
+        for budget, width in zip(budgets, widths, strict=True):
+            assert float(rows[str(budget)]["gp.m_mean"]) == width
+    _, table = report.aggregate(report.jobs(tmp_path), report.DEFAULT_KEYS)
+    assert "; ".join(report.unfilled(table)) == (note or "")
+    assert ("The budget was not filled" in md) is (note is not None)
+    if note:
+        assert note.replace("|", "\\|") in md
+
+
+def test_the_figures_title_names_the_scenario_and_what_every_job_shares(tmp_path, monkeypatch):
+    import flockgp.viz.report as figures
+
+    seen = {}
+
+    def spy(sweep, swept, rows, keys, labels, about=""):
+        seen.update(swept=swept, about=about)
+        return []
+
+    monkeypatch.setattr(figures, "save_report_figures", spy)
+    for i, budget in enumerate((40, 400)):
+        m = run_metrics({"mean_velocity_drift": [1.0]}, fit_time=0.5)
+        m.update(graph="six", disturbance="none")
+        m["gp"].update(m=min(budget, 80), budget=budget)
+        make_job(tmp_path, i, [f"gp.budget={budget}", "sim.T=2", "kernel=matern"], m)
+    report.write(tmp_path)
+    assert seen["swept"] == ["gp.budget"]
+    assert seen["about"] == (
+        "graph six, disturbance none; sim.T=2; kernel=matern\nbudget not filled: "
+        "gp.budget=400: at most 80 points of 400 (1 of 1 runs)"
+    )
+
+
 def _copy_of(sweep_root, dest, sweep_id, sweep_json):
     """A copy of a hand-made sweep, its jobs' records naming ``sweep_id``; with
     ``sweep_json`` as a finished sweep's dir."""

@@ -179,3 +179,29 @@ def test_nan_sorts_after_every_number_and_before_words():
     for _ in range(3):  # whatever order they come in
         assert sorted(values, key=sort_key) == ["-inf", "-1", "0.5", "inf", "nan", "a", "b"]
         values = values[1:] + values[:1]
+
+
+@pytest.mark.parametrize(
+    ("about", "lines"),
+    [
+        ("", []),
+        ("graph tetra, disturbance tetra; sim.T=2", ["graph tetra, disturbance tetra; sim.T=2"]),
+        ("a\nbudget not filled: " + "; ".join(["gp.budget=400: at most 80 points"] * 6),
+         ["a", "budget not filled: " + "; ".join(["gp.budget=400: at most 80 points"] * 3)
+          + ";"]),  # wrapped at 40 characters per column of panels (3 here)
+    ],
+)  # fmt: skip
+def test_summary_png_is_titled_with_what_every_job_shares(tmp_path, monkeypatch, about, lines):
+    saved = {}
+    monkeypatch.setattr(
+        report_figures, "_save", lambda fig, path: saved.setdefault(path.name, fig) and path
+    )
+    for i, b in enumerate((10, 25)):
+        metrics = run_metrics({k: [1.0 + i] for k in report.DEFAULT_KEYS[:3]}, fit_time=0.5)
+        make_job(tmp_path, i, [f"gp.budget={b}"], metrics)
+    swept, rows = report.aggregate(report.jobs(tmp_path), report.DEFAULT_KEYS[:3])
+    report_figures.save_report_figures(tmp_path, swept, rows, report.DEFAULT_KEYS[:3], {}, about)
+    title = saved["summary.png"].get_suptitle().split("\n")
+    assert title[0] == f"{tmp_path.name}: mean ± std over seeds and batch members"
+    assert title[1 : 1 + len(lines)] == lines and len(title) >= 1 + len(lines)
+    assert all(len(t) <= 120 for t in title[1:])

@@ -151,7 +151,8 @@ def label(cfg, graph, disturbance: str, learns: bool | None = None, compare=None
         kernel += f" {cfg.kernel.nu}"
     kind = str(cfg.gp.model._target_).rsplit(".", 1)[-1].lower()
     policy = _policy(str(cfg.gp.data._target_))
-    gp = f"; {kernel} kernel, {kind} GP, budget {cfg.gp.budget}, data {policy}"
+    fit = f", {cfg.gp.fit.optimizer} fit" if "fit" in cfg.gp else ""
+    gp = f"; {kernel} kernel, {kind} GP{fit}, budget {cfg.gp.budget}, data {policy}"
     if learns is None:
         learns = cfg.controller.get("learner") is not None or "learning" in others
     return (

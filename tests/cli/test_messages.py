@@ -92,3 +92,23 @@ def test_the_end_line_says_where_the_budget_was_not_filled(gp, note):
     line = end_line(metrics, None)
     assert "force error 1.6%" in line
     assert (note in line) if note else "not filled" not in line
+
+
+@pytest.mark.parametrize(
+    ("overrides", "want"),
+    [
+        ([], "rbf kernel, exact GP, adam fit, budget 200, data first"),
+        (["gp.fit.optimizer=lbfgs", "kernel=matern", "gp.budget=50"],
+         "matern 2.5 kernel, exact GP, lbfgs fit, budget 50, data first"),
+        (["gp=sgpr", "gp/data=window"], "rbf kernel, sgpr GP, adam fit, budget 200, data window"),
+    ],
+)  # fmt: skip
+def test_the_start_line_names_the_gp_setting_and_its_fit(overrides, want):
+    from _helpers import compose_config, load_graph
+
+    from flockgp.cli.messages import label
+
+    cfg = compose_config(overrides)
+    line = label(cfg, load_graph("tetra"), "tetra")
+    assert f"learning vs nominal; {want}; n = 4, d = 3, B = 1, T = 20 s" in line
+    assert "fit" not in label(cfg, load_graph("tetra"), "tetra", learns=False)

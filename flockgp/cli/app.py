@@ -280,6 +280,36 @@ def never_switches(learner, T: float) -> tuple[str, float, str] | None:
     return None
 
 
+#: the config groups that only a learning controller reads (the GPs and their kernel)
+LEARNER_GROUPS = ("gp", "kernel")
+
+
+def unused_learner_overrides(cfg: DictConfig, overrides) -> str | None:
+    """A note where the overrides set the GPs or their kernel but no controller of the run
+    learns (``controller=nominal`` with ``gp.budget=50``): they change nothing.
+
+    Args:
+        cfg: the run's composed config.
+        overrides: the command line's overrides.
+
+    Returns:
+        The note, naming the overrides and the controllers; None where a controller learns
+        or no such override is given.
+    """
+    nodes = [cfg.controller, *(controller_node(cfg, v) for v in compared(cfg))]
+    if any(node.get("learner") is not None for node in nodes):
+        return None
+    given = [
+        o
+        for o in map(str, overrides)
+        if o.lstrip("+~").partition("=")[0].replace("/", ".").split(".")[0] in LEARNER_GROUPS
+    ]
+    if not given:
+        return None
+    runs = ", ".join([str(cfg.controller.name), *compared(cfg)])
+    return f"{' '.join(given)}: no effect, as no controller of this run learns ({runs})"
+
+
 def compared(cfg: DictConfig) -> list[str]:
     """The ``compare`` presets that run beside the main controller: all but one named as the
     main controller (``controller=nominal`` under the default ``compare: [nominal]`` runs the
@@ -486,7 +516,17 @@ def run(overrides: list[str] | tuple[str, ...] = (), out_dir: str | Path | None 
     """
     _check_groups(overrides)
     with _speaking():
-        return run_config(compose(overrides), out_dir)
+        cfg = compose(overrides)
+        _note_unused(cfg, overrides)
+        return run_config(cfg, out_dir)
+
+
+def _note_unused(cfg: DictConfig, overrides) -> None:
+    """Log :func:`unused_learner_overrides`'s note, where it has one."""
+    with config_group(None):
+        note = unused_learner_overrides(cfg, overrides)
+    if note is not None:
+        log.warning(note)
 
 
 @contextmanager
@@ -533,6 +573,7 @@ def _app(cfg: DictConfig) -> float:
         with warnings.catch_warnings():
             if not cfg.get("verbose", False):  # library warnings only with verbose=true
                 warnings.simplefilter("ignore")
+            _note_unused(cfg, task_overrides(hc))
             metrics = run_config(cfg, out)
     except (ConfigError, OmegaConfBaseException, HydraException) as exc:
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__

@@ -255,6 +255,35 @@ def test_thread_count_is_applied_and_recorded():
         torch.set_num_threads(before)
 
 
+@pytest.mark.parametrize(
+    ("overrides", "note"),
+    [
+        (["controller=nominal", "compare=[]", "gp.budget=50", "kernel=matern"],
+         "gp.budget=50 kernel=matern: no effect, as no controller of this run learns (nominal)"),
+        (["controller=nominal", "compare=[known]", "gp/data=window"],
+         "gp/data=window: no effect, as no controller of this run learns (nominal, known)"),
+        (["controller=nominal", "compare=[learning]", "gp.budget=50"], None),  # one learns
+        (["gp.budget=50"], None),  # the default learns
+        (["controller=nominal", "compare=[]", "sim.T=2"], None),  # no GP override
+    ],
+)  # fmt: skip
+def test_gp_overrides_without_a_learner_are_said(overrides, note):
+    """The GPs and their kernel set on the command line where no controller learns change
+    nothing: said, naming them and the controllers that run."""
+    from flockgp.cli.app import unused_learner_overrides
+
+    assert unused_learner_overrides(compose(overrides), overrides) == note
+
+
+def test_the_python_run_says_where_gp_overrides_change_nothing(caplog):
+    from flockgp.run import run
+
+    overrides = ["controller=nominal", "compare=[]", "sim.T=0.05", "gp.budget=50"]
+    with caplog.at_level("WARNING", logger="flockgp"):
+        run(overrides)
+    assert "gp.budget=50: no effect, as no controller of this run learns (nominal)" in caplog.text
+
+
 @pytest.mark.parametrize(("every", "said"), [(1000, True), (200, True), (100, False)])
 def test_a_run_of_two_records_is_said(caplog, every, said):
     """200 steps recorded every 200 or more keep the initial and the final state only, which

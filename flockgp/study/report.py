@@ -494,8 +494,10 @@ def markdown(sweep_dir, all_jobs, swept, rows, keys, labels: dict, expected=None
     if notes:
         lines += [
             "",
-            "The budget was not filled (a run takes at most sim.T / gp.schedule.sample_every "
-            "samples; settings that differ only in budgets beyond that hold the same data): "
+            "The budget was not filled: these settings' runs ended with fewer points than "
+            "their budget (a run samples at most sim.T / gp.schedule.sample_every times, and "
+            "gp/data=variance keeps only the samples it is unsure of), so that settings that "
+            "differ only in budgets above what they reached hold the same data: "
             + _md("; ".join(notes))
             + ".",
         ]
@@ -551,16 +553,17 @@ def scenarios(all_jobs: list[Job]) -> list[str]:
 def unfilled(rows: list[Row]) -> list[str]:
     """The settings whose runs ended before a data set held the budget.
 
-    A run takes at most its horizon's samples (``sim.T / gp.schedule.sample_every``), so a budget
-    beyond them is never reached, and settings that differ only in such budgets hold the
-    same data: their rows are the same runs.
+    A run takes at most its horizon's samples (``sim.T / gp.schedule.sample_every``), and the
+    ``variance`` policy only those it is unsure of, so a budget beyond them is never reached,
+    and settings that differ only in such budgets hold the same data: their rows are the
+    same runs.
 
     Args:
         rows: the report's rows (:func:`aggregate`).
 
     Returns:
-        list: a note per such setting (of the runs that ended ok and learned), naming its
-        swept keys, the widest data set of its short runs, their budget and their count.
+        list: a note per such setting (of the jobs that ended ok and learned), naming its
+        swept keys, the widest data set of its short jobs, their budget and their count.
     """
     out = []
     for r in rows:
@@ -572,7 +575,7 @@ def unfilled(rows: list[Row]) -> list[str]:
             budgets = sorted({int(g["budget"]) for g in short})
             most = max(int(g["m"]) for g in short)
             of = "/".join(map(str, budgets))
-            out.append(f"{where}: at most {most} points of {of} ({len(short)} of {len(gps)} runs)")
+            out.append(f"{where}: at most {most} points of {of} ({len(short)} of {len(gps)} jobs)")
     return out
 
 
@@ -687,8 +690,9 @@ def write(sweep_dir, keys=DEFAULT_KEYS, figures: bool = True) -> list[Path]:
         live = [j for j in all_jobs if j.status != "stale"]
         about = "; ".join([*scenarios(live), *fixed_overrides(live, swept)])
         notes = unfilled(rows)
-        if notes:
-            about += "\nbudget not filled: " + "; ".join(notes)
+        if notes:  # the title names two; summary.md every one
+            more = f"; and {len(notes) - 2} more (summary.md)" if len(notes) > 2 else ""
+            about += "\nbudget not filled: " + "; ".join(notes[:2]) + more
         paths += save_report_figures(sweep, swept, rows, keys, LABELS, about)
     for old in (*sweep.glob("summary.png"), *sweep.glob("summary_*.png")):
         if old not in paths:  # an earlier report's figure: it would disagree with the tables

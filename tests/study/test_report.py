@@ -274,12 +274,12 @@ def test_a_policy_sweep_reports_the_switches(tmp_path, key, values, policy):
     [
         # T = 2 s at 0.025 s: 80 samples; budgets 200 and 400 both stop at 80 points
         ("gp.budget", (40, 200, 400), (40, 80, 80),
-         "gp.budget=200: at most 80 points of 200 (2 of 2 runs); gp.budget=400: at most 80 "
-         "points of 400 (2 of 2 runs)"),
+         "gp.budget=200: at most 80 points of 200 (2 of 2 jobs); gp.budget=400: at most 80 "
+         "points of 400 (2 of 2 jobs)"),
         ("gp.budget", (40, 80), (40, 80), None),  # every budget filled: no note
         ("kernel", (200, 200), (80, 80),  # not a budget sweep: no column, the note still
-         "kernel=k0: at most 80 points of 200 (2 of 2 runs); kernel=k1: at most 80 points of "
-         "200 (2 of 2 runs)"),
+         "kernel=k0: at most 80 points of 200 (2 of 2 jobs); kernel=k1: at most 80 points of "
+         "200 (2 of 2 jobs)"),
     ],
 )  # fmt: skip
 def test_a_budget_never_filled_is_said(tmp_path, key, budgets, widths, note):
@@ -309,7 +309,17 @@ def test_a_budget_never_filled_is_said(tmp_path, key, budgets, widths, note):
         assert note.replace("|", "\\|") in md
 
 
-def test_the_figures_title_names_the_scenario_and_what_every_job_shares(tmp_path, monkeypatch):
+@pytest.mark.parametrize(
+    ("budgets", "note"),
+    [
+        ((40, 400), "gp.budget=400: at most 80 points of 400 (1 of 1 jobs)"),
+        ((100, 200, 300, 400), "gp.budget=100: at most 80 points of 100 (1 of 1 jobs); "
+         "gp.budget=200: at most 80 points of 200 (1 of 1 jobs); and 2 more (summary.md)"),
+    ],
+)  # fmt: skip
+def test_the_figures_title_names_the_scenario_and_what_every_job_shares(
+    tmp_path, monkeypatch, budgets, note
+):
     import flockgp.viz.report as figures
 
     seen = {}
@@ -319,17 +329,15 @@ def test_the_figures_title_names_the_scenario_and_what_every_job_shares(tmp_path
         return []
 
     monkeypatch.setattr(figures, "save_report_figures", spy)
-    for i, budget in enumerate((40, 400)):
+    for i, budget in enumerate(budgets):
         m = run_metrics({"mean_velocity_drift": [1.0]}, fit_time=0.5)
         m.update(graph="six", disturbance="none")
         m["gp"].update(m=min(budget, 80), budget=budget)
         make_job(tmp_path, i, [f"gp.budget={budget}", "sim.T=2", "kernel=matern"], m)
     report.write(tmp_path)
     assert seen["swept"] == ["gp.budget"]
-    assert seen["about"] == (
-        "graph six, disturbance none; sim.T=2; kernel=matern\nbudget not filled: "
-        "gp.budget=400: at most 80 points of 400 (1 of 1 runs)"
-    )
+    shared = "graph six, disturbance none; sim.T=2; kernel=matern"
+    assert seen["about"] == f"{shared}\nbudget not filled: {note}"
 
 
 def _copy_of(sweep_root, dest, sweep_id, sweep_json):

@@ -749,6 +749,13 @@ def composition_error(exc: BaseException, overrides=()) -> tuple[str, int]:
     if dropped is not None:  # Hydra's own message; `~graph`: Hydra's is about what needed it
         return str(ConfigError(dropped, None, DROP_WHY)), 2
     head = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    deleted = re.fullmatch(r"Could not delete from config\. '(.+)' does not exist\.", head)
+    if deleted is not None:  # Hydra reads a null as absent: `~gp.fit.lr` (null by default)
+        key = deleted.group(1)
+        return (
+            f"~{key}: Hydra deletes only a key that holds a value, and {key} is null or not in "
+            f"the config: leave it out, or set {key}=<value>"
+        ), 2
     interpolation = _interpolation_error(exc, overrides)
     if interpolation is not None:
         return interpolation, 2

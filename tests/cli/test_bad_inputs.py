@@ -249,6 +249,18 @@ def test_bad_input_is_refused_naming_its_key(overrides, key):
     assert got.code == 2, got
 
 
+@pytest.mark.parametrize("key", ["gp.fit.lr", "gp.fit.nope", "sim.nope"])
+def test_deleting_a_null_or_absent_key_says_which_it_may_be(key):
+    """``~gp.fit.lr``: the key is null by default, which Hydra reads as absent ("'gp.fit.lr'
+    does not exist", untrue); the line says that it is null or absent, and what to do."""
+    got = refusal([f"~{key}"])
+    assert got.stage == "compose" and got.code == 2 and got.lines == 1, got
+    assert got.line == (
+        f"~{key}: Hydra deletes only a key that holds a value, and {key} is null or not in the "
+        f"config: leave it out, or set {key}=<value>"
+    )
+
+
 #: an unknown option of a group: one line that lists the group's options (exit 1)
 GROUP_OPTIONS = [("kernel=foo", "kernel"), ("gp/model=vfe", "gp/model"), ("gp=exactt", "gp"),
                  ("gp/data=fifo", "gp/data"), ("graph=nope", "graph")]  # fmt: skip

@@ -286,7 +286,8 @@ LEARNER_GROUPS = ("gp", "kernel")
 
 def unused_learner_overrides(cfg: DictConfig, overrides) -> str | None:
     """A note where the overrides set the GPs or their kernel but no controller of the run
-    learns (``controller=nominal`` with ``gp.budget=50``): they change nothing.
+    learns (``controller=nominal`` with ``gp.budget=50``): they change no result, though
+    they are checked and name the run (its dir, its identity for ``resume``).
 
     Args:
         cfg: the run's composed config.
@@ -307,7 +308,10 @@ def unused_learner_overrides(cfg: DictConfig, overrides) -> str | None:
     if not given:
         return None
     runs = ", ".join([str(cfg.controller.name), *compared(cfg)])
-    return f"{' '.join(given)}: no effect, as no controller of this run learns ({runs})"
+    return (
+        f"{' '.join(given)}: changes no result, as no controller of this run learns ({runs}); "
+        "it still names the run (its dir, its identity for resume)"
+    )
 
 
 def compared(cfg: DictConfig) -> list[str]:
@@ -483,7 +487,8 @@ def run_config(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
             member=viz.member if viz is not None else 0,
         )
     metrics = combined_metrics(runs)
-    log.info(end_line(metrics, out_dir, elapsed=time.perf_counter() - started))
+    gps = {name: run.metrics.get("gp") for name, run in runs.items()}  # a variant's: its own
+    log.info(end_line(metrics, out_dir, elapsed=time.perf_counter() - started, gps=gps))
     return metrics
 
 

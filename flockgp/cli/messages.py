@@ -92,7 +92,7 @@ def _times(r: float) -> str:
     return f"{r:.2f}" if r < 1.995 else f"{r:.3g}"
 
 
-def end_line(metrics: dict, out_dir, elapsed: float | None = None) -> str:
+def end_line(metrics: dict, out_dir, elapsed: float | None = None, gps=None) -> str:
     """The line a run ends with: each variant's headline numbers, the main run against the
     nominal law where it ran beside it, and where the artifacts are.
 
@@ -101,6 +101,8 @@ def end_line(metrics: dict, out_dir, elapsed: float | None = None) -> str:
         out_dir: the run directory (None: none written).
         elapsed: seconds the whole run took (fits, figures, animation and bound included);
             None: the variants' loops alone (their ``wall_time_s``).
+        gps: {variant: its GP report} of the variants whose metrics here lack one (a
+            ``compare`` variant's is in its own metrics.json); None: none.
     """
     runs = [(metrics["controller"], metrics), *metrics.get("compare", {}).items()]
     parts = []
@@ -109,9 +111,10 @@ def end_line(metrics: dict, out_dir, elapsed: float | None = None) -> str:
             f"{name}: |e| {m['shape_error_final']:.3g}, |delta| "
             f"{m['velocity_disagreement_final']:.3g}, drift {m['mean_velocity_drift']:.3g}"
         )
-        if m.get("force_error_relative") is not None and m.get("gp") is not None:
+        gp = m.get("gp") or (gps or {}).get(name)
+        if m.get("force_error_relative") is not None and gp is not None:
             text += f", force error {100 * m['force_error_relative']:.2g}%"
-        gp = m.get("gp") or {}
+        gp = gp or {}
         if gp.get("m") is not None and gp.get("budget") is not None and gp["m"] < gp["budget"]:
             text += f", budget not filled ({gp['m']} of {gp['budget']} points)"
         if m.get("status", "ok") != "ok":

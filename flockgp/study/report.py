@@ -88,6 +88,8 @@ POLICY_KEYS = ("gp.switches", "gp.last_switch_time")
 BUDGET_KEYS = ("gp.m",)
 #: override keys that are not part of a setting: the seed pools, the others change no result
 NOT_A_SETTING = ("seed", "resume", "progress", "verbose", "figures", "figure_format")
+#: the most shared overrides that summary.png's title names
+TITLE_OVERRIDES = 8
 NOMINAL = "nominal"
 NONE = (math.nan, math.nan, 0)  # (mean, std, n) of no sample
 
@@ -363,6 +365,10 @@ def _is_number(value) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
 
 
+def _finite(value) -> bool:
+    return _is_number(value) and math.isfinite(value)
+
+
 def _held(metrics: dict, key: str) -> list:
     """The values of ``key`` in one run's metrics, null included: the scalar (dotted: a
     nested one) where it is there, and each member's (``members``)."""
@@ -495,11 +501,9 @@ def markdown(sweep_dir, all_jobs, swept, rows, keys, labels: dict, expected=None
         lines += [
             "",
             "The budget was not filled: these settings' runs ended with fewer points than "
-            "their budget (a run samples at most sim.T / gp.schedule.sample_every times, and "
-            "gp/data=variance keeps only the samples it is unsure of), so that settings that "
-            "differ only in budgets above what they reached hold the same data: "
-            + _md("; ".join(notes))
-            + ".",
+            "their budget (the horizon sim.T, gp.data.acquire_until or the variance rule "
+            "stopped their data first), so that settings that differ only in budgets above "
+            "what they reached hold the same data: " + _md("; ".join(notes)) + ".",
         ]
     bad = [j for j in all_jobs if j.status != "ok" or _variant_failures(j)]
     lines += ["", f"## Jobs not pooled ({len(bad)})", ""]
@@ -544,8 +548,9 @@ def scenarios(all_jobs: list[Job]) -> list[str]:
     """
     found = []
     for j in all_jobs:
-        if j.metrics and j.status != "stale":
-            one = f"graph {j.metrics.get('graph')}, disturbance {j.metrics.get('disturbance')}"
+        graph, dist = ((j.metrics or {}).get(k) for k in ("graph", "disturbance"))
+        if j.status != "stale" and isinstance(graph, str) and isinstance(dist, str):
+            one = f"graph {graph}, disturbance {dist}"
             found += [] if one in found else [one]
     return found
 
@@ -553,10 +558,11 @@ def scenarios(all_jobs: list[Job]) -> list[str]:
 def unfilled(rows: list[Row]) -> list[str]:
     """The settings whose runs ended before a data set held the budget.
 
-    A run takes at most its horizon's samples (``sim.T / gp.schedule.sample_every``), and the
-    ``variance`` policy only those it is unsure of, so a budget beyond them is never reached,
-    and settings that differ only in such budgets hold the same data: their rows are the
-    same runs.
+    A run takes at most its horizon's samples (``sim.T / gp.schedule.sample_every``), the
+    ``window`` policy none after ``acquire_until`` and the ``variance`` policy only those it is
+    unsure of, so a budget beyond them is never reached, and settings that differ only in
+    such budgets hold the same data: their rows are the same runs. The main controller's
+    data only (``gp`` of metrics.json), as the report pools the main controller.
 
     Args:
         rows: the report's rows (:func:`aggregate`).
@@ -568,8 +574,8 @@ def unfilled(rows: list[Row]) -> list[str]:
     out = []
     for r in rows:
         gps = [j.metrics.get("gp") for j in r.jobs if j.status == "ok"]
-        gps = [g for g in gps if isinstance(g, dict) and _is_number(g.get("m"))]
-        short = [g for g in gps if _is_number(g.get("budget")) and g["m"] < g["budget"]]
+        gps = [g for g in gps if isinstance(g, dict) and _finite(g.get("m"))]
+        short = [g for g in gps if _finite(g.get("budget")) and g["m"] < g["budget"]]
         if short:
             where = ", ".join(f"{k}={v}" for k, v in r.setting.items()) or "every job"
             budgets = sorted({int(g["budget"]) for g in short})
@@ -678,7 +684,8 @@ def write(sweep_dir, keys=DEFAULT_KEYS, figures: bool = True) -> list[Path]:
     all_jobs = jobs(sweep)
     varied = swept_keys(all_jobs)
     policy = any(k == "gp/data" or k.startswith("gp.data.") for k in varied)
-    budget = BUDGET_KEYS if "gp.budget" in varied else ()
+    learns = any(isinstance((j.metrics or {}).get("gp"), dict) for j in all_jobs)
+    budget = BUDGET_KEYS if "gp.budget" in varied and learns else ()  # the main controller's
     keys = tuple(dict.fromkeys((*keys, *(POLICY_KEYS if policy else ()), *budget)))
     swept, rows = aggregate(all_jobs, keys)
     md = markdown(sweep, all_jobs, swept, rows, keys, LABELS, expected_jobs(sweep))
@@ -688,7 +695,11 @@ def write(sweep_dir, keys=DEFAULT_KEYS, figures: bool = True) -> list[Path]:
         from flockgp.viz.report import save_report_figures
 
         live = [j for j in all_jobs if j.status != "stale"]
-        about = "; ".join([*scenarios(live), *fixed_overrides(live, swept)])
+        fixed = fixed_overrides(live, swept)
+        if len(fixed) > TITLE_OVERRIDES:  # summary.md names every one
+            rest = len(fixed) - TITLE_OVERRIDES
+            fixed = [*fixed[:TITLE_OVERRIDES], f"and {rest} more (summary.md)"]
+        about = "; ".join([*scenarios(live), *fixed])
         notes = unfilled(rows)
         if notes:  # the title names two; summary.md every one
             more = f"; and {len(notes) - 2} more (summary.md)" if len(notes) > 2 else ""

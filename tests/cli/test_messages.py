@@ -112,3 +112,18 @@ def test_the_start_line_names_the_gp_setting_and_its_fit(overrides, want):
     line = label(cfg, load_graph("tetra"), "tetra")
     assert f"learning vs nominal; {want}; n = 4, d = 3, B = 1, T = 20 s" in line
     assert "fit" not in label(cfg, load_graph("tetra"), "tetra", learns=False)
+
+
+def test_a_compare_variants_gp_report_reaches_the_end_line():
+    """A learning variant beside a nominal main controller: its GP report is in its own
+    metrics.json, not under ``compare``; passed in, its force error and its unfilled budget
+    are said."""
+    metrics = {"controller": "nominal", **_metrics(66.0, 170.0)}
+    metrics["compare"] = {"learning": {**_metrics(0.2, 10.0), "force_error_relative": 0.016}}
+    assert "force error" not in end_line(metrics, None)
+    line = end_line(metrics, None, gps={"learning": {"m": 40, "budget": 400}, "nominal": None})
+    assert (
+        "learning: |e| 1, |delta| 0.2, drift 10, force error 1.6%, budget not filled (40 of "
+        "400 points)" in line
+    )
+    assert "nominal: |e| 1, |delta| 66, drift 170 |" in line

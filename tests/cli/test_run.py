@@ -259,9 +259,11 @@ def test_thread_count_is_applied_and_recorded():
     ("overrides", "note"),
     [
         (["controller=nominal", "compare=[]", "gp.budget=50", "kernel=matern"],
-         "gp.budget=50 kernel=matern: no effect, as no controller of this run learns (nominal)"),
+         "gp.budget=50 kernel=matern: changes no result, as no controller of this run learns "
+         "(nominal); it still names the run (its dir, its identity for resume)"),
         (["controller=nominal", "compare=[known]", "gp/data=window"],
-         "gp/data=window: no effect, as no controller of this run learns (nominal, known)"),
+         "gp/data=window: changes no result, as no controller of this run learns (nominal, "
+         "known); it still names the run (its dir, its identity for resume)"),
         (["controller=nominal", "compare=[learning]", "gp.budget=50"], None),  # one learns
         (["gp.budget=50"], None),  # the default learns
         (["controller=nominal", "compare=[]", "sim.T=2"], None),  # no GP override
@@ -281,7 +283,9 @@ def test_the_python_run_says_where_gp_overrides_change_nothing(caplog):
     overrides = ["controller=nominal", "compare=[]", "sim.T=0.05", "gp.budget=50"]
     with caplog.at_level("WARNING", logger="flockgp"):
         run(overrides)
-    assert "gp.budget=50: no effect, as no controller of this run learns (nominal)" in caplog.text
+    assert "gp.budget=50: changes no result, as no controller of this run learns (nominal)" in (
+        caplog.text
+    )
 
 
 @pytest.mark.parametrize(("every", "said"), [(1000, True), (200, True), (100, False)])

@@ -340,6 +340,30 @@ def test_the_figures_title_names_the_scenario_and_what_every_job_shares(
     assert seen["about"] == f"{shared}\nbudget not filled: {note}"
 
 
+@pytest.mark.parametrize(
+    "gp",
+    [{"m": 40, "budget": float("inf")}, {"m": float("-inf"), "budget": 400},
+     {"m": float("nan"), "budget": 400}, {"m": "40", "budget": 400}, {"m": None}, [1, 2]],
+)  # fmt: skip
+def test_a_gp_report_that_is_no_finite_count_is_left_out_of_the_note(tmp_path, gp):
+    for i, budget in enumerate((10, 400)):
+        m = run_metrics({"mean_velocity_drift": [1.0]})
+        m["gp"] = gp if i else {"m": 10, "budget": 10}
+        make_job(tmp_path, i, [f"gp.budget={budget}"], m)
+    report.write(tmp_path, figures=False)
+    assert "The budget was not filled" not in (tmp_path / "summary.md").read_text()
+
+
+def test_no_points_column_where_the_main_controller_does_not_learn(tmp_path):
+    """controller=nominal compare=[learning]: the report pools the main (nominal) runs,
+    which hold no GP report, so a budget sweep adds no empty column."""
+    for i, budget in enumerate((10, 400)):
+        m = run_metrics({"mean_velocity_drift": [1.0]})
+        make_job(tmp_path, i, [f"gp.budget={budget}", "controller=nominal"], m)
+    report.write(tmp_path, figures=False)
+    assert "points m" not in (tmp_path / "summary.md").read_text()
+
+
 def _copy_of(sweep_root, dest, sweep_id, sweep_json):
     """A copy of a hand-made sweep, its jobs' records naming ``sweep_id``; with
     ``sweep_json`` as a finished sweep's dir."""
@@ -427,3 +451,20 @@ def test_bad_arguments_are_one_line_and_exit_2(capsys, argv):
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and err.startswith("flockgp.report: error: ")
+
+
+@pytest.mark.parametrize(("shared", "named"), [(3, 3), (8, 8), (12, 8)])
+def test_the_title_names_at_most_eight_shared_overrides(tmp_path, monkeypatch, shared, named):
+    """A sweep of many fixed overrides: the title names the first eight and how many more
+    (summary.md lists them all); a job without graph or disturbance adds no scenario."""
+    import flockgp.viz.report as figures
+
+    seen = {}
+    monkeypatch.setattr(figures, "save_report_figures", lambda *a: seen.update(about=a[5]) or [])
+    fixed = [f"sim.k{i}={i}" for i in range(shared)]
+    for i in range(2):
+        make_job(tmp_path, i, [f"kernel=k{i}", *fixed], run_metrics({"mean_velocity_drift": [1.0]}))
+    report.write(tmp_path)
+    more = [f"and {shared - named} more (summary.md)"] if shared > named else []
+    assert seen["about"] == "; ".join([*fixed[:named], *more])
+    assert all(f in (tmp_path / "summary.md").read_text() for f in fixed)

@@ -575,12 +575,15 @@ def load_titles(run_dir, results: dict) -> dict[str, str]:
     gp_part = ""
     if gp:
         policy = f", data {gp['policy']}" if gp.get("policy") else ""  # older runs: unnamed
-        gp_part = f"; {gp['model']} GP, budget {gp['budget']}{policy}"
-    head = f"graph {fw.name}, disturbance {m.get('disturbance', '?')}: {ctrl}"
+        fit = f", {gp['optimizer']} fit" if gp.get("optimizer") else ""  # older runs: unnamed
+        gp_part = f"; {gp['model']} GP{fit}, budget {gp['budget']}{policy}"
+    scene = f"graph {fw.name}, disturbance {m.get('disturbance', '?')}: "
     horizon = float(m.get("t_final", float(first.t[-1])))
     tail = f"; n = {fw.n}, d = {fw.dim}, B = {first.q.shape[1]}, T = {horizon:g} s"
 
-    def title(learn: bool) -> str:
-        return head + (gp_part if learn else "") + tail
+    def title(learn: bool, name: str | None = None) -> str:  # a variant's own: by its name
+        who = ctrl if name in (None, names[0]) else f"{name}, beside {names[0]}"
+        return scene + who + (gp_part if learn else "") + tail
 
-    return {**{n: title(learns[n]) for n in names}, "compare": title(any(learns.values()))}
+    titles = {n: title(learns[n], n) for n in names}
+    return {**titles, "compare": title(any(learns.values()))}

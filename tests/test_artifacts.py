@@ -34,8 +34,9 @@ def run_dir(tmp_path_factory) -> Path:
 def _labels(fw) -> dict[str, str]:
     """The run's labels (flockgp.cli.messages.label): each variant's and the comparison's."""
     cfg = compose(OVERRIDES)
-    learning, plain = label(cfg, fw, "tetra", True), label(cfg, fw, "tetra", False)
-    return {"learning": learning, "known": plain, "nominal": plain,
+    return {"learning": label(cfg, fw, "tetra", True, variant="learning"),
+            "known": label(cfg, fw, "tetra", False, variant="known"),
+            "nominal": label(cfg, fw, "tetra", False, variant="nominal"),
             "compare": label(cfg, fw, "tetra")}  # fmt: skip
 
 
@@ -67,7 +68,8 @@ def test_the_titles_are_kept_once_in_metrics_json(run_dir):
 
 def test_titles_of_a_run_without_them_lack_only_the_kernel(run_dir, tmp_path):
     """A run dir whose metrics.json has no ``titles`` (written before they were kept there):
-    titles from metrics.json, which does not name the kernel; everything else is the label."""
+    titles from metrics.json, which does not name the kernel; everything else is the label
+    (a run dir older still, whose ``gp`` names no optimizer, lacks that too)."""
     old = tmp_path / "old"
     shutil.copytree(run_dir, old)
     metrics = json.loads((old / "metrics.json").read_text())
@@ -80,3 +82,9 @@ def test_titles_of_a_run_without_them_lack_only_the_kernel(run_dir, tmp_path):
     assert titles["compare"] == want["compare"].replace("rbf kernel, ", "")
     for name in ("known", "nominal"):
         assert titles[name] == want[name]
+    del metrics["gp"]["optimizer"]
+    (old / "metrics.json").write_text(json.dumps(metrics))
+    titles = artifacts.load_titles(old, results)
+    assert titles["learning"] == want["learning"].replace("rbf kernel, ", "").replace(
+        "adam fit, ", ""
+    )

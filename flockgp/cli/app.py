@@ -461,8 +461,8 @@ def run_config(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
         first = next(iter(runs.values()))
         graph, dist = first.result.framework, first.metrics["disturbance"]
         others = list(runs)[1:]  # the variants that ran
-        title = {
-            name: label(cfg, graph, dist, run.controller.learner is not None, compare=others)
+        title = {  # a variant's own figures are titled by its name, the main one's by the run's
+            name: label(cfg, graph, dist, run.controller.learner is not None, others, name)
             for name, run in runs.items()
         }
         title["compare"] = label(cfg, graph, dist, compare=others)

@@ -143,12 +143,19 @@ def _policy(target: str) -> str:
     return str(getattr(policy, "value", policy or target.rsplit(".", 1)[-1].lower()))
 
 
-def label(cfg, graph, disturbance: str, learns: bool | None = None, compare=None) -> str:
+def label(
+    cfg, graph, disturbance: str, learns: bool | None = None, compare=None, variant=None
+) -> str:
     """What a run is, in one line: scenario, controllers, the GP setting (where ``learns``;
     None: where any variant learns), sizes and horizon; ``compare``: the variants that run
-    beside the main controller (None: ``cfg.compare``)."""
+    beside the main controller (None: ``cfg.compare``); ``variant``: one of them, whose own
+    figures the line titles (``nominal, beside learning``; None or the main controller: the
+    run's ``learning vs nominal``)."""
     others = list(cfg.compare if compare is None else compare)
-    ctrl = f"{cfg.controller.name}" + (f" vs {', '.join(others)}" if others else "")
+    main = str(cfg.controller.name)
+    ctrl = main + (f" vs {', '.join(others)}" if others else "")
+    if variant is not None and str(variant) != main:
+        ctrl = f"{variant}, beside {main}"
     kernel = str(cfg.kernel._target_).rsplit(".", 1)[-1].rstrip("_")
     if "nu" in cfg.kernel:
         kernel += f" {cfg.kernel.nu}"

@@ -46,7 +46,7 @@ from flockgp.errors import (
 )
 from flockgp.gp.data import OnlineDataset, check_partial, make_dataset
 from flockgp.gp.exact import Exact
-from flockgp.gp.fit import FitOptions
+from flockgp.gp.fit import FitOptions, Optimizer
 from flockgp.gp.model import GPModel, ModelKind
 from flockgp.gp.posterior import FrozenPosterior
 from flockgp.runtime import available_bytes
@@ -565,7 +565,8 @@ class GPLearner:
         """The schedule's facts, plain Python (for metrics.json).
 
         Returns:
-            The model, inputs and policy (``given`` after :meth:`fit_offline`); ``m``, the
+            The model, the fits' optimizer, inputs and policy (``given`` after
+            :meth:`fit_offline`); ``m``, the
             data width (the most samples a data set holds); ``budget``; ``stored``, the samples
             accepted (replacements included) in total over the (agent, member) data sets, each
             counted once for its d output GPs; ``dropped``; the switch count and first and last
@@ -574,6 +575,7 @@ class GPLearner:
         fits, data = self._bound_model().fit_times, self.data
         return {
             "model": self.model.kind.value,
+            "optimizer": Optimizer(self.fit.optimizer).value,
             "inputs": self.inputs.value,
             "policy": "given" if self._given else data.policy.value,
             "m": data.m,

@@ -114,6 +114,25 @@ def test_the_start_line_names_the_gp_setting_and_its_fit(overrides, want):
     assert "fit" not in label(cfg, load_graph("tetra"), "tetra", learns=False)
 
 
+@pytest.mark.parametrize(
+    ("variant", "learns", "want"),
+    [
+        (None, True, "learning vs known, nominal; rbf kernel"),
+        ("learning", True, "learning vs known, nominal; rbf kernel"),  # the main controller
+        ("nominal", False, "nominal, beside learning; n = 4"),
+        ("known", False, "known, beside learning; n = 4"),
+    ],
+)
+def test_a_variants_own_figures_are_titled_by_its_name(variant, learns, want):
+    from _helpers import compose_config, load_graph
+
+    from flockgp.cli.messages import label
+
+    cfg = compose_config(["compare=[known,nominal]"])
+    line = label(cfg, load_graph("tetra"), "tetra", learns, ["known", "nominal"], variant)
+    assert line.startswith(f"graph tetra, disturbance tetra: {want}")
+
+
 def test_a_compare_variants_gp_report_reaches_the_end_line():
     """A learning variant beside a nominal main controller: its GP report is in its own
     metrics.json, not under ``compare``; passed in, its force error and its unfilled budget

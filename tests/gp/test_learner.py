@@ -433,6 +433,7 @@ def test_fit_offline_data_are_final(policy):
         learner.fit_offline(X, Y)
     info = learner.summary()
     assert (info["policy"], info["switching_stopped"], info["dropped"]) == ("given", True, 1)
+    assert (info["model"], info["optimizer"]) == ("exact", "adam")
     assert (info["m"], info["switches"]) == (7, 1)
     v = torch.zeros(2, 1, 2, 2, dtype=DT)
     for k in range(4):  # an online step after the fit stores and switches nothing

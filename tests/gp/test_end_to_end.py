@@ -17,6 +17,7 @@ MODELS = ["exact", "sgpr", "svgp"]
 #: the keys of metrics["gp"] (the learner's schedule and hyperparameters)
 GP_KEYS = {
     "model",
+    "optimizer",
     "inputs",
     "m",
     "budget",
@@ -60,6 +61,7 @@ def test_kernel_gp_option_runs(kernel, model, tmp_path):
     gp = metrics["gp"]
     assert set(gp) == GP_KEYS
     assert gp["model"] == model and gp["m"] == 12 and gp["budget"] == 12
+    assert gp["optimizer"] == "adam"
     assert gp["switches"] >= 2
     assert gp["fits"] >= 1 and math.isfinite(gp["fit_time_s"]) and gp["fit_time_s"] > 0
     for key in ("lengthscale", "outputscale", "noise"):

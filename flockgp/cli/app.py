@@ -348,9 +348,13 @@ def make_controller(cfg: DictConfig, node: DictConfig, sim: SimConfig, graph, di
         raise ConfigError(f"{where}.{exc.param}", exc.value, exc.why) from None
 
 
-def run_variants(cfg: DictConfig, progress: bool = False, out_dir=None) -> dict[str, VariantRun]:
+def run_variants(
+    cfg: DictConfig, progress: bool = False, out_dir=None, overrides=()
+) -> dict[str, VariantRun]:
     """Simulate the configured controller and then each ``compare`` variant; returns
-    {name: VariantRun}, the main controller first. Every config is checked before any runs."""
+    {name: VariantRun}, the main controller first. Every config is checked before any runs;
+    then, once checked, a note where ``overrides`` (the command line's) set the GPs but no
+    controller learns (:func:`unused_learner_overrides`)."""
     with config_group(None):
         configs.check_config(cfg)
         runtime.resolve_threads(cfg.get("threads", "auto"), 1)
@@ -400,6 +404,9 @@ def run_variants(cfg: DictConfig, progress: bool = False, out_dir=None) -> dict[
             f"{sim.steps} steps: the metrics read the records (the force error's second half, "
             "the settling time, the smallest distance)"
         )
+    unused = unused_learner_overrides(cfg, overrides)  # after the checks: bad input, one line
+    if unused is not None:
+        log.warning(unused)
     threads = runtime.apply_threads(cfg.get("threads", "auto"), graph.n * sim.batch)
     title = label(cfg, graph, dist.name, compare=others)
     log.info(start_line(f"{title}; {threads} thread(s)", out_dir))
@@ -449,14 +456,15 @@ class _Setting:
         return VariantRun(res, metrics, ctrl, arrays)
 
 
-def run_config(cfg: DictConfig, out_dir: str | Path | None = None) -> dict:
+def run_config(cfg: DictConfig, out_dir: str | Path | None = None, overrides=()) -> dict:
     """Run the configured controller and its ``compare`` variants; write the artifacts to
-    ``out_dir`` when given. Returns the metrics (each variant's under ``compare``)."""
+    ``out_dir`` when given. Returns the metrics (each variant's under ``compare``).
+    ``overrides``: the command line's, for :func:`unused_learner_overrides`'s note."""
     started = time.perf_counter()
     viz = _build(cfg.viz, "viz") if cfg.get("viz") is not None else None
     with config_group("viz"):
         viz = viz and viz.check_run(cfg.sim.batch)
-    runs = run_variants(cfg, progress=bool(cfg.progress), out_dir=out_dir)
+    runs = run_variants(cfg, progress=bool(cfg.progress), out_dir=out_dir, overrides=overrides)
     if out_dir is not None:
         first = next(iter(runs.values()))
         graph, dist = first.result.framework, first.metrics["disturbance"]
@@ -521,17 +529,7 @@ def run(overrides: list[str] | tuple[str, ...] = (), out_dir: str | Path | None 
     """
     _check_groups(overrides)
     with _speaking():
-        cfg = compose(overrides)
-        _note_unused(cfg, overrides)
-        return run_config(cfg, out_dir)
-
-
-def _note_unused(cfg: DictConfig, overrides) -> None:
-    """Log :func:`unused_learner_overrides`'s note, where it has one."""
-    with config_group(None):
-        note = unused_learner_overrides(cfg, overrides)
-    if note is not None:
-        log.warning(note)
+        return run_config(compose(overrides), out_dir, overrides)
 
 
 @contextmanager
@@ -578,8 +576,7 @@ def _app(cfg: DictConfig) -> float:
         with warnings.catch_warnings():
             if not cfg.get("verbose", False):  # library warnings only with verbose=true
                 warnings.simplefilter("ignore")
-            _note_unused(cfg, task_overrides(hc))
-            metrics = run_config(cfg, out)
+            metrics = run_config(cfg, out, task_overrides(hc))
     except (ConfigError, OmegaConfBaseException, HydraException) as exc:
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         msg = _interpolation_error(exc, task_overrides(hc)) or msg  # named by its override

@@ -277,6 +277,14 @@ def test_gp_overrides_without_a_learner_are_said(overrides, note):
     assert unused_learner_overrides(compose(overrides), overrides) == note
 
 
+def test_bad_gp_input_without_a_learner_is_refused_before_any_note(caplog):
+    """The note follows the checks: bad input stays the one line of its refusal."""
+    overrides = ["controller=nominal", "compare=[]", "sim.T=0.05", "gp.budget=-5"]
+    with caplog.at_level("WARNING", logger="flockgp"), pytest.raises(ConfigError) as err:
+        run_variants(compose(overrides), overrides=overrides)
+    assert err.value.key == "gp.budget" and "changes no result" not in caplog.text
+
+
 def test_the_python_run_says_where_gp_overrides_change_nothing(caplog):
     from flockgp.run import run
 

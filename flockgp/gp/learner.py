@@ -566,8 +566,8 @@ class GPLearner:
 
         Returns:
             The model, the fits' optimizer, inputs and policy (``given`` after
-            :meth:`fit_offline`); ``m``, the
-            data width (the most samples a data set holds); ``budget``; ``stored``, the samples
+            :meth:`fit_offline`); ``m``, the data width (the most samples a data set holds);
+            ``budget``; ``stored``, the samples
             accepted (replacements included) in total over the (agent, member) data sets, each
             counted once for its d output GPs; ``dropped``; the switch count and first and last
             switch times; the fit count, total fit time and the data widths of the fits.

@@ -114,11 +114,12 @@ def end_line(metrics: dict, out_dir, elapsed: float | None = None, gps=None) -> 
         gp = m.get("gp") or (gps or {}).get(name)
         if m.get("force_error_relative") is not None and gp is not None:
             text += f", force error {100 * m['force_error_relative']:.2g}%"
-        gp = gp or {}
-        if gp.get("m") is not None and gp.get("budget") is not None and gp["m"] < gp["budget"]:
+        gp, status = gp or {}, m.get("status", "ok")
+        short = gp.get("m") is not None and gp.get("budget") is not None
+        if status == "ok" and short and gp["m"] < gp["budget"]:  # a run cut short: its status
             text += f", budget not filled ({gp['m']} of {gp['budget']} points)"
-        if m.get("status", "ok") != "ok":
-            text += f" ({m['status']})"
+        if status != "ok":
+            text += f" ({status})"
         parts.append(text)
     nominal = metrics.get("compare", {}).get("nominal")
     if nominal is not None and metrics["controller"] != "nominal":

@@ -79,19 +79,23 @@ def test_a_run_dir_is_named_by_its_overrides_shortened(overrides, want):
 
 
 @pytest.mark.parametrize(
-    ("gp", "note"),
+    ("gp", "status", "note"),
     [
-        ({"m": 80, "budget": 200}, ", budget not filled (80 of 200 points)"),
-        ({"m": 200, "budget": 200}, None),
-        ({"m": None, "budget": 200}, None),
+        ({"m": 80, "budget": 200}, "ok", ", budget not filled (80 of 200 points)"),
+        ({"m": 200, "budget": 200}, "ok", None),
+        ({"m": None, "budget": 200}, "ok", None),
+        # a run cut short says why, not that its budget was not filled
+        ({"m": 0, "budget": 400}, "diverged", " (diverged)"),
+        ({"m": 30, "budget": 400}, "interrupted", " (interrupted)"),
     ],
-)
-def test_the_end_line_says_where_the_budget_was_not_filled(gp, note):
-    metrics = {"controller": "learning", **_metrics(0.2, 10.0), "gp": gp}
+)  # fmt: skip
+def test_the_end_line_says_where_the_budget_was_not_filled(gp, status, note):
+    metrics = {"controller": "learning", **_metrics(0.2, 10.0), "gp": gp, "status": status}
     metrics["force_error_relative"] = 0.016
     line = end_line(metrics, None)
     assert "force error 1.6%" in line
     assert (note in line) if note else "not filled" not in line
+    assert ("not filled" in line) is (status == "ok" and note is not None)
 
 
 @pytest.mark.parametrize(

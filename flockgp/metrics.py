@@ -15,7 +15,11 @@ import torch
 from flockgp.rigidity import relative_positions, squared_distance_error
 
 __all__ = [
+    "ACCELERATION",
+    "LENGTH",
     "OBJECTIVES",
+    "SPEED",
+    "UNITS",
     "Objective",
     "shape_error",
     "velocity_disagreement",
@@ -28,7 +32,37 @@ __all__ = [
     "force_rmse_members",
     "series",
     "summary",
+    "with_unit",
 ]
+
+#: the units: the scenario's length unit (the paper gives its distances, ~300, without a
+#: unit) and seconds; the forces are accelerations (unit masses)
+LENGTH, SPEED, ACCELERATION = "length", "length/s", "length/s^2"
+#: the units of the summary's metrics, by their key (e_k = |z_k|^2 - d_k^2 is an area)
+UNITS = {
+    "velocity_disagreement_final": SPEED,
+    "shape_error_final": f"{LENGTH}^2",
+    "mean_velocity_drift": SPEED,
+    "force_rmse_disturbed": ACCELERATION,
+    "force_rmse": ACCELERATION,
+    "min_distance": LENGTH,
+    "mean_neighbour_distance_final": LENGTH,
+    "settling_time": "s",
+}
+
+
+def with_unit(label: str, key: str) -> str:
+    """A metric's name with its unit, as the report's tables and figures give it.
+
+    Args:
+        label: the metric's name (``late |delta|``).
+        key: its summary key (``velocity_disagreement_final``).
+
+    Returns:
+        str: ``label [unit]`` (:data:`UNITS`), or ``label`` for a metric without a unit.
+    """
+    unit = UNITS.get(key)
+    return f"{label} [{unit}]" if unit else label
 
 
 class Objective(str, Enum):

@@ -279,3 +279,15 @@ def test_force_rmse_members_vs_numpy(rng, B):
         pooled = metrics.force_rmse(ft, fp, t)
         for key in ("force_rmse", "force_rms", "force_rmse_disturbed", "force_error_relative"):
             assert got[key][0] == pytest.approx(pooled[key], rel=1e-13)
+
+
+@pytest.mark.parametrize(
+    ("key", "want"),
+    [("velocity_disagreement_final", "x [length/s]"), ("shape_error_final", "x [length^2]"),
+     ("force_rmse_disturbed", "x [length/s^2]"), ("settling_time", "x [s]"),
+     ("lyapunov_normalized_final", "x"), ("gp.fit_time_s", "x")],
+)  # fmt: skip
+def test_a_metric_is_named_with_its_unit(key, want):
+    """The units are those of the summary's own metrics (a key that is none is a typo)."""
+    assert set(metrics.UNITS) <= set(metrics.OBJECTIVES)
+    assert metrics.with_unit("x", key) == want

@@ -33,6 +33,7 @@ import yaml
 
 from flockgp.artifacts import atomic_write
 from flockgp.errors import OneLineParser, ParameterError
+from flockgp.metrics import with_unit
 from flockgp.study.values import shown, sort_key
 
 __all__ = [
@@ -69,7 +70,8 @@ DEFAULT_KEYS = (
     "force_rmse_disturbed",
     "gp.fit_time_s",
 )
-#: the report's column names of the metrics, by their metrics.json key
+#: the report's column names of the metrics, by their metrics.json key (the table adds
+#: their units, :data:`flockgp.metrics.UNITS`)
 LABELS = {
     "velocity_disagreement_final": "late |delta|",
     "shape_error_final": "|e| final",
@@ -86,8 +88,10 @@ LABELS = {
 POLICY_KEYS = ("gp.switches", "gp.last_switch_time")
 #: added to the report of a sweep that varies the budget: the data width the runs reached
 BUDGET_KEYS = ("gp.m",)
+#: override keys that change no result (summary.png's title leaves them out)
+NO_RESULT = ("resume", "progress", "verbose", "figures", "figure_format")
 #: override keys that are not part of a setting: the seed pools, the others change no result
-NOT_A_SETTING = ("seed", "resume", "progress", "verbose", "figures", "figure_format")
+NOT_A_SETTING = ("seed", *NO_RESULT)
 #: the most shared overrides that summary.png's title names
 TITLE_OVERRIDES = 8
 NOMINAL = "nominal"
@@ -486,8 +490,8 @@ def markdown(sweep_dir, all_jobs, swept, rows, keys, labels: dict, expected=None
         "",
     ]
     nominal = [k for k in keys if any(r.nominal.get(k, NONE)[2] for r in rows)]
-    header = [*swept, "jobs (ok)"] + [labels.get(k, k) for k in keys]
-    header += [f"{labels.get(k, k)} (nominal)" for k in nominal]
+    header = [*swept, "jobs (ok)"] + [with_unit(labels.get(k, k), k) for k in keys]
+    header += [f"{with_unit(labels.get(k, k), k)} (nominal)" for k in nominal]
     lines += ["| " + " | ".join(map(_md, header)) + " |", "|" + "---|" * len(header)]
     display = {k: shown(r.setting[k] for r in rows) for k in swept}
     for r in rows:
@@ -506,9 +510,11 @@ def markdown(sweep_dir, all_jobs, swept, rows, keys, labels: dict, expected=None
             "what they reached hold the same data: " + _md("; ".join(notes)) + ".",
         ]
     bad = [j for j in all_jobs if j.status != "ok" or _variant_failures(j)]
+    if not bad:  # no heading over an empty list
+        done = "Every job ended ok, its variants too: all are pooled." if all_jobs else ""
+        return "\n".join([*lines, "", done]).rstrip("\n") + "\n"
     lines += ["", f"## Jobs not pooled ({len(bad)})", ""]
-    if bad:
-        lines += ["| job | status | overrides | why |", "|---|---|---|---|"]
+    lines += ["| job | status | overrides | why |", "|---|---|---|---|"]
     for j in bad:
         status = j.status + "".join(f"; {n} {s}" for n, s in _variant_failures(j))
         ov = " ".join(f"{k}={v}" for k, v in j.overrides.items())
@@ -569,18 +575,21 @@ def unfilled(rows: list[Row]) -> list[str]:
 
     Returns:
         list: a note per such setting (of the jobs that ended ok and learned), naming its
-        swept keys, the widest data set of its short jobs, their budget and their count.
+        swept keys (their values as the table shows them), the widest data set of its short
+        jobs, their budget and their count.
     """
+    display = {k: shown(r.setting[k] for r in rows) for k in (rows[0].setting if rows else ())}
     out = []
     for r in rows:
         gps = [j.metrics.get("gp") for j in r.jobs if j.status == "ok"]
         gps = [g for g in gps if isinstance(g, dict) and _finite(g.get("m"))]
         short = [g for g in gps if _finite(g.get("budget")) and g["m"] < g["budget"]]
         if short:
-            where = ", ".join(f"{k}={v}" for k, v in r.setting.items()) or "every job"
+            where = ", ".join(f"{k}={display[k][v]}" for k, v in r.setting.items())
             budgets = sorted({int(g["budget"]) for g in short})
             most = max(int(g["m"]) for g in short)
             of = "/".join(map(str, budgets))
+            where = where or "every job"
             out.append(f"{where}: at most {most} points of {of} ({len(short)} of {len(gps)} jobs)")
     return out
 
@@ -696,6 +705,7 @@ def write(sweep_dir, keys=DEFAULT_KEYS, figures: bool = True) -> list[Path]:
 
         live = [j for j in all_jobs if j.status != "stale"]
         fixed = fixed_overrides(live, swept)
+        fixed = [o for o in fixed if _parse_override(o)[0] not in NO_RESULT]
         if len(fixed) > TITLE_OVERRIDES:  # summary.md names every one
             rest = len(fixed) - TITLE_OVERRIDES
             fixed = [*fixed[:TITLE_OVERRIDES], f"and {rest} more (summary.md)"]

@@ -29,7 +29,8 @@ from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
 from flockgp.artifacts import atomic_write, trajectory_arrays
 from flockgp.errors import ParameterError, check_choice, check_count, check_positive
-from flockgp.viz.figures import ACCELERATION, LENGTH, SPEED, align_shape
+from flockgp.metrics import ACCELERATION, LENGTH, SPEED
+from flockgp.viz.figures import align_shape
 from flockgp.viz.settings import AnimationFormat, View, animation_format, ffmpeg_path, frame_indices
 
 __all__ = ["animate", "drawn_title", "trajectory_view", "write_run_animation"]

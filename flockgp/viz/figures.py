@@ -22,12 +22,9 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.ticker import MaxNLocator
 
-from flockgp.metrics import series
+from flockgp.metrics import ACCELERATION, LENGTH, SPEED, series
 
 __all__ = [
-    "ACCELERATION",
-    "LENGTH",
-    "SPEED",
     "VARIANT_STYLE",
     "align_shape",
     "compare_figures",
@@ -39,9 +36,6 @@ __all__ = [
 ]
 
 AXES = "xyz"
-#: the units of the axes: the scenario's length unit (the paper gives its distances, ~300,
-#: without a unit) and seconds
-LENGTH, SPEED, ACCELERATION = "length", "length/s", "length/s^2"
 #: colour and line style of each controller variant, the same in every figure
 VARIANT_STYLE = {
     "learning": ("tab:blue", "-"),

@@ -17,23 +17,13 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import NullLocator
 
 from flockgp.artifacts import atomic_write
+from flockgp.metrics import with_unit
 from flockgp.study.values import number, shown, sort_key
-from flockgp.viz.figures import ACCELERATION, LENGTH, SPEED
 
-__all__ = ["UNITS", "facets", "figure_layout", "save_report_figures"]
+__all__ = ["facets", "figure_layout", "save_report_figures"]
 
 MAX_LINES = 8  # more groups of one key than this are drawn as points of one colour
 MARKERS = "os^vDP"  # a second categorical key: one marker each (colour: the first key)
-#: the units of the report's metrics, in their y labels (the scenario's length unit, seconds)
-UNITS = {
-    "velocity_disagreement_final": SPEED,
-    "shape_error_final": f"{LENGTH}^2",
-    "mean_velocity_drift": SPEED,
-    "force_rmse_disturbed": ACCELERATION,
-    "force_rmse": ACCELERATION,
-    "min_distance": LENGTH,
-    "settling_time": "s",
-}
 LOG_SPAN = 10.0  # a positive axis spanning more than this factor is drawn in log scale
 
 
@@ -220,8 +210,7 @@ def _draw(
         ax.set_yscale("log")
     ax.set_title(label + panel, fontsize=10)
     ax.set_xlabel(x_key or "all jobs")
-    unit = UNITS.get(key)
-    ax.set_ylabel(f"{label} [{unit}]" if unit else label, fontsize=8)
+    ax.set_ylabel(with_unit(label, key), fontsize=8)
     ax.grid(True, alpha=0.3, which="both")
     return drawn
 
@@ -367,7 +356,9 @@ def save_report_figures(
         fig.legend(
             handles=handles, loc="outside lower center", ncols=min(4, len(handles)), fontsize=9
         )
-    title = f"{sweep.name}: mean ± std over seeds and batch members"
+    counts = [r.stats[k][2] for r in rows for k in keys if k in r.stats]
+    spread = "mean ± std over seeds and batch members"
+    title = f"{sweep.name}: {spread if max(counts, default=0) > 1 else 'one sample per setting'}"
     fig.suptitle("\n".join([title, *_wrapped(about, 40 * ncols)]), fontsize=11)
     paths.append(_save(fig, sweep / "summary.png"))
     return paths

@@ -87,7 +87,27 @@ def test_markdown_lists_every_job_not_pooled(sweep):
     for job, status in (("11", "invalid"), ("3", "running"), ("7", "diverged")):
         wanted = [ln for ln in bad.splitlines() if ln.startswith(f"| {job} | {status}")]
         assert len(wanted) == 1, (job, status, bad)
-    assert "late \\|delta\\| (nominal)" in md  # pipes escaped for markdown tables
+    assert "late \\|delta\\| [length/s] (nominal)" in md  # pipes escaped; the unit added
+    assert "all are pooled" not in md
+
+
+@pytest.mark.parametrize("variant", ["ok", "diverged"])
+def test_a_report_whose_jobs_all_ended_ok_says_so_and_lists_none(tmp_path, variant):
+    """No "Jobs not pooled (0)" heading over an empty list; a job whose compare variant
+    failed is listed, as it is not pooled whole."""
+    for i in range(2):
+        m = run_metrics({"mean_velocity_drift": [1.0 + i]})
+        m["compare"] = {"nominal": {**run_metrics({"mean_velocity_drift": [3.0]}),
+                                    "status": variant if i else "ok"}}  # fmt: skip
+        make_job(tmp_path, i, [f"gp.budget={10 * (i + 1)}"], m)
+    report.write(tmp_path, figures=False)
+    md = (tmp_path / "summary.md").read_text()
+    assert ("## Jobs not pooled" in md) is (variant != "ok")
+    assert md.endswith("Every job ended ok, its variants too: all are pooled.\n") is (
+        variant == "ok"
+    )
+    if variant != "ok":
+        assert "## Jobs not pooled (1)" in md and "| 1 | diverged; nominal diverged |" in md
 
 
 @pytest.mark.parametrize("batch", [True, False], ids=["members", "scalars-only"])
@@ -280,6 +300,10 @@ def test_a_policy_sweep_reports_the_switches(tmp_path, key, values, policy):
         ("kernel", (200, 200), (80, 80),  # not a budget sweep: no column, the note still
          "kernel=k0: at most 80 points of 200 (2 of 2 jobs); kernel=k1: at most 80 points of "
          "200 (2 of 2 jobs)"),
+        # the values as the table shows them (a long number to 4 digits), not as written
+        ("sim.max_state", (200, 200), (80, 80),
+         "sim.max_state=1e+08: at most 80 points of 200 (2 of 2 jobs); sim.max_state=2e+08: "
+         "at most 80 points of 200 (2 of 2 jobs)"),
     ],
 )  # fmt: skip
 def test_a_budget_never_filled_is_said(tmp_path, key, budgets, widths, note):
@@ -287,7 +311,7 @@ def test_a_budget_never_filled_is_said(tmp_path, key, budgets, widths, note):
     runs ended short of their budget are named under the table and on summary.png."""
     num = 0
     for i, (budget, width) in enumerate(zip(budgets, widths, strict=True)):
-        value = budget if key == "gp.budget" else f"k{i}"
+        value = {"gp.budget": budget, "sim.max_state": f"{(i + 1) * 1e8}"}.get(key, f"k{i}")
         for seed in (0, 1):
             m = run_metrics({"mean_velocity_drift": [1.0 + i, 2.0 + i]}, fit_time=0.5)
             m.update(graph="tetra", disturbance="tetra")
@@ -333,11 +357,14 @@ def test_the_figures_title_names_the_scenario_and_what_every_job_shares(
         m = run_metrics({"mean_velocity_drift": [1.0]}, fit_time=0.5)
         m.update(graph="six", disturbance="none")
         m["gp"].update(m=min(budget, 80), budget=budget)
-        make_job(tmp_path, i, [f"gp.budget={budget}", "sim.T=2", "kernel=matern"], m)
+        quiet = ["figures=false", "progress=false"]  # shared, but they change no result
+        make_job(tmp_path, i, [f"gp.budget={budget}", "sim.T=2", *quiet, "kernel=matern"], m)
     report.write(tmp_path)
     assert seen["swept"] == ["gp.budget"]
     shared = "graph six, disturbance none; sim.T=2; kernel=matern"
     assert seen["about"] == f"{shared}\nbudget not filled: {note}"
+    md = (tmp_path / "summary.md").read_text()  # the table's record names every override
+    assert "Same in every job: sim.T=2, figures=false, progress=false, kernel=matern." in md
 
 
 @pytest.mark.parametrize(

@@ -191,17 +191,22 @@ def test_nan_sorts_after_every_number_and_before_words():
           + ";"]),  # wrapped at 40 characters per column of panels (3 here)
     ],
 )  # fmt: skip
-def test_summary_png_is_titled_with_what_every_job_shares(tmp_path, monkeypatch, about, lines):
+@pytest.mark.parametrize("members", [1, 2])
+def test_summary_png_is_titled_with_what_every_job_shares(
+    tmp_path, monkeypatch, about, lines, members
+):
+    """... and says "mean ± std" only where a setting pooled more than one sample."""
     saved = {}
     monkeypatch.setattr(
         report_figures, "_save", lambda fig, path: saved.setdefault(path.name, fig) and path
     )
     for i, b in enumerate((10, 25)):
-        metrics = run_metrics({k: [1.0 + i] for k in report.DEFAULT_KEYS[:3]}, fit_time=0.5)
-        make_job(tmp_path, i, [f"gp.budget={b}"], metrics)
+        values = {k: [1.0 + i + j for j in range(members)] for k in report.DEFAULT_KEYS[:3]}
+        make_job(tmp_path, i, [f"gp.budget={b}"], run_metrics(values, fit_time=0.5))
     swept, rows = report.aggregate(report.jobs(tmp_path), report.DEFAULT_KEYS[:3])
     report_figures.save_report_figures(tmp_path, swept, rows, report.DEFAULT_KEYS[:3], {}, about)
     title = saved["summary.png"].get_suptitle().split("\n")
-    assert title[0] == f"{tmp_path.name}: mean ± std over seeds and batch members"
+    spread = "mean ± std over seeds and batch members" if members > 1 else "one sample per setting"
+    assert title[0] == f"{tmp_path.name}: {spread}"
     assert title[1 : 1 + len(lines)] == lines and len(title) >= 1 + len(lines)
     assert all(len(t) <= 120 for t in title[1:])

@@ -20,7 +20,9 @@ def make_job(root, name, overrides, metrics=None, error=None):
     return job
 
 
-def run_metrics(values: dict, status="ok", fit_time=None, nominal=None, batch=True) -> dict:
+def run_metrics(
+    values: dict, status="ok", fit_time=None, nominal=None, batch=True, compare=None
+) -> dict:
     """metrics.json of a run whose members hold ``values`` (key -> list); scalars: means."""
     m = {k: float(np.mean(v)) for k, v in values.items()}
     m.update(status=status, controller="learning", error=None, stopped_at=None)
@@ -30,4 +32,6 @@ def run_metrics(values: dict, status="ok", fit_time=None, nominal=None, batch=Tr
         m["gp"] = {"fit_time_s": fit_time}
     if nominal is not None:
         m["compare"] = {"nominal": nominal}
+    if compare is not None:  # {variant: its metrics.json entry}
+        m["compare"] = {**m.get("compare", {}), **compare}
     return m

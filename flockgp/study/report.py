@@ -3,18 +3,19 @@
     python -m flockgp.report multirun/2026-12-14/20-30-00 [--keys lyapunov_final,gp.m]
 
 writes ``summary.csv``, ``summary.md`` and the figures (``summary.png``, ``summary_<key>.png``)
-into the sweep dir. A setting is the overrides of a job (``.hydra/overrides.yaml``, as
-written: ``gp.budget=50``, ``kernel=matern``, ``gp/data=window``) less ``seed`` and the keys
-that do not change a result: jobs that differ only in their seed pool together. A job with
-``sim.batch=K`` adds its K members (``metrics.json``'s ``members``; a scalar without one, as
-the fit time, adds one sample per job), so that a cell is the mean and sample std over seeds
-and members, and their count. Where the jobs ran ``compare=[nominal]``, the nominal law's
-values stand beside. Only runs that ended ok are pooled; the others are listed: diverged,
-failed, invalid, crashed, and running (no metrics.json or error.json yet: running, or
-killed). It works on partial sweeps and on sweeps still running.
+into the sweep dir. A setting is the overrides of a job (``.hydra/overrides.yaml``, as written:
+``gp.budget=50``, ``kernel=matern``, ``gp/data=window``) less ``seed`` and the keys that do not
+change a result: jobs that differ only in their seed pool together. A job with ``sim.batch=K``
+adds its K members (``metrics.json``'s ``members``; a scalar without one, as the fit time, adds
+one sample per job), so that a cell is the mean and sample std over seeds and members, and their
+count. Where the jobs ran controllers beside the main one (``compare=[nominal]``,
+``compare=[known,nominal]``), each one's values stand beside, pooled the same way. Only runs
+that ended ok are pooled; the others are listed: diverged, failed, invalid, crashed, and running
+(no metrics.json or error.json yet: running, or killed). It works on partial sweeps and on
+sweeps still running.
 
-Here: the jobs read back, their aggregation, and the tables (summary.md: the counts, the table of
-settings, the jobs not pooled; summary.csv: every number at full precision); the figures are
+Here: the jobs read back, their aggregation, and the tables (summary.md: the counts, the table
+of settings, the jobs not pooled; summary.csv: every number at full precision); the figures are
 drawn by :mod:`flockgp.viz.report`.
 """
 
@@ -51,6 +52,7 @@ __all__ = [
     "fixed_overrides",
     "jobs",
     "main",
+    "main_controllers",
     "markdown",
     "objectives",
     "scenarios",
@@ -59,6 +61,7 @@ __all__ = [
     "sweeps_below",
     "table_csv",
     "unfilled",
+    "variant_names",
     "write",
 ]
 
@@ -125,14 +128,21 @@ class Row:
     Attributes:
         setting: {swept key: value}.
         jobs: its :class:`Job` s.
-        stats: {metric: (mean, sample std, count)} over the ok runs' members.
-        nominal: the same of the runs' ``compare.nominal`` variant, where they ran it.
+        stats: {metric: (mean, sample std, count)} over the ok runs' members (the main
+            controller).
+        variants: {name: the same} of each controller the runs ran beside it (metrics.json's
+            ``compare``), over the ok runs whose variant ended ok, in the order they ran.
     """
 
     setting: dict[str, str]
     jobs: list[Job]
     stats: dict[str, tuple[float, float, int]] = field(default_factory=dict)
-    nominal: dict[str, tuple[float, float, int]] = field(default_factory=dict)
+    variants: dict[str, dict[str, tuple[float, float, int]]] = field(default_factory=dict)
+
+    @property
+    def nominal(self) -> dict[str, tuple[float, float, int]]:
+        """The nominal law's stats, where the runs ran it beside the main controller."""
+        return self.variants.get(NOMINAL, {})
 
 
 def _parse_override(text: str) -> tuple[str, str]:
@@ -422,14 +432,42 @@ def aggregate(all_jobs: list[Job], keys=DEFAULT_KEYS) -> tuple[list[str], list[R
         rows.setdefault(tuple(setting.values()), Row(setting, [])).jobs.append(j)
     for row in rows.values():
         ok = [j.metrics for j in row.jobs if j.status == "ok"]
-        nominal = [m.get("compare", {}).get(NOMINAL) for m in ok]
-        nominal = [m for m in nominal if m and m.get("status", "ok") == "ok"]
         for key in keys:
             row.stats[key] = _stats([x for m in ok for x in samples(m, key)])
-            if nominal:
-                row.nominal[key] = _stats([x for m in nominal for x in samples(m, key)])
+        for name in dict.fromkeys(n for m in ok for n in m.get("compare", {})):
+            runs = [m.get("compare", {}).get(name) for m in ok]
+            runs = [v for v in runs if v and v.get("status", "ok") == "ok"]
+            if runs:
+                row.variants[name] = {
+                    key: _stats([x for v in runs for x in samples(v, key)]) for key in keys
+                }
     order = sorted(rows, key=lambda t: [sort_key(v) for v in t])
     return swept, [rows[t] for t in order]
+
+
+def variant_names(rows: list[Row]) -> list[str]:
+    """The controllers run beside the main one in any row, in the order the runs ran them.
+
+    Args:
+        rows: the report's rows (:func:`aggregate`).
+
+    Returns:
+        list: their names (metrics.json's ``compare`` keys).
+    """
+    return list(dict.fromkeys(name for r in rows for name in r.variants))
+
+
+def main_controllers(rows: list[Row]) -> list[str]:
+    """The main controllers of the rows' ok runs (metrics.json's ``controller``), in order.
+
+    Args:
+        rows: the report's rows (:func:`aggregate`).
+
+    Returns:
+        list: their names (one, unless the sweep varies ``controller``).
+    """
+    found = (j.metrics.get("controller") for r in rows for j in r.jobs if j.status == "ok")
+    return list(dict.fromkeys(str(c) for c in found if c is not None))
 
 
 # ---------------------------------------------------------------- the tables
@@ -489,16 +527,28 @@ def markdown(sweep_dir, all_jobs, swept, rows, keys, labels: dict, expected=None
         + " and batch members of the runs that ended ok (n samples).",
         "",
     ]
-    nominal = [k for k in keys if any(r.nominal.get(k, NONE)[2] for r in rows)]
+    beside = [
+        (v, k) for v in variant_names(rows) for k in keys
+        if any(r.variants.get(v, {}).get(k, NONE)[2] for r in rows)
+    ]  # fmt: skip
+    if beside:
+        mains = ", ".join(main_controllers(rows)) or "none ended ok"
+        names = ", ".join(dict.fromkeys(v for v, _ in beside))
+        lines[-1:] = [
+            f"Columns without a controller's name: the main controller ({_md(mains)}); "
+            f'"(name)": the controller run beside it ({_md(names)}), pooled over the runs '
+            "whose variant ended ok too.",
+            "",
+        ]
     header = [*swept, "jobs (ok)"] + [with_unit(labels.get(k, k), k) for k in keys]
-    header += [f"{with_unit(labels.get(k, k), k)} (nominal)" for k in nominal]
+    header += [f"{with_unit(labels.get(k, k), k)} ({v})" for v, k in beside]
     lines += ["| " + " | ".join(map(_md, header)) + " |", "|" + "---|" * len(header)]
     display = {k: shown(r.setting[k] for r in rows) for k in swept}
     for r in rows:
         ok = sum(j.status == "ok" for j in r.jobs)
         cells = [display[k][v] for k, v in r.setting.items()] + [f"{len(r.jobs)} ({ok})"]
         cells += [_cell(r.stats.get(k)) for k in keys]
-        cells += [_cell(r.nominal.get(k)) for k in nominal]
+        cells += [_cell(r.variants.get(v, {}).get(k)) for v, k in beside]
         lines.append("| " + " | ".join(map(_md, cells)) + " |")
     notes = unfilled(rows)
     if notes:
@@ -600,7 +650,10 @@ def _variant_failures(j) -> list[tuple[str, str]]:
 
 
 def table_csv(swept, rows, keys) -> str:
-    """summary.csv: the setting, job counts, and mean, std, n per metric (and nominal).
+    """summary.csv: the setting, job counts, and mean, std, n per metric and controller.
+
+    The main controller's columns are ``<key>_mean``, ``<key>_std``, ``<key>_n``; those of a
+    controller run beside it ``<key>_<name>_mean`` and so on.
 
     Args:
         swept: the swept keys.
@@ -610,18 +663,19 @@ def table_csv(swept, rows, keys) -> str:
     Returns:
         The CSV text, numbers at full precision (empty where not finite).
     """
-    nominal = any(r.nominal for r in rows)
+    variants = variant_names(rows)
     header = [*swept, "jobs", "jobs_ok"]
     for k in keys:
         header += [f"{k}_mean", f"{k}_std", f"{k}_n"]
-        header += [f"{k}_nominal_mean", f"{k}_nominal_std", f"{k}_nominal_n"] if nominal else []
+        for v in variants:
+            header += [f"{k}_{v}_mean", f"{k}_{v}_std", f"{k}_{v}_n"]
     buf = io.StringIO()
     out = csv.writer(buf, lineterminator="\n")
     out.writerow(header)
     for r in rows:
         line = [*r.setting.values(), len(r.jobs), sum(j.status == "ok" for j in r.jobs)]
         for k in keys:
-            for stat in [r.stats[k]] + ([r.nominal.get(k, NONE)] if nominal else []):
+            for stat in [r.stats[k]] + [r.variants.get(v, {}).get(k, NONE) for v in variants]:
                 line += ["" if not math.isfinite(x) else repr(x) for x in stat[:2]]
                 line.append(stat[2])
         out.writerow(line)

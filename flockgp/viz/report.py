@@ -1,6 +1,7 @@
 """The figures of a sweep's report (:mod:`flockgp.study.report`): each metric against the swept
 numeric key, one line per value of the other swept keys, a band of ± one std over seeds and
-batch members, the nominal law dashed where the jobs ran it.
+batch members, the controllers run beside the main one (the nominal law dashed) where the
+jobs ran them.
 
 Figures are made with matplotlib's object API (no pyplot): the backend a notebook chose is
 left alone, and no display is needed.
@@ -18,12 +19,16 @@ from matplotlib.ticker import NullLocator
 
 from flockgp.artifacts import atomic_write
 from flockgp.metrics import with_unit
+from flockgp.study.report import NOMINAL, variant_names
 from flockgp.study.values import number, shown, sort_key
 
 __all__ = ["facets", "figure_layout", "save_report_figures"]
 
 MAX_LINES = 8  # more groups of one key than this are drawn as points of one colour
 MARKERS = "os^vDP"  # a second categorical key: one marker each (colour: the first key)
+#: the colour of a controller run beside the main one, drawn once for every group (the nominal
+#: law grey; the others as in a run's own figures)
+BESIDE_COLOR = {NOMINAL: "0.4", "known": "tab:green", "learning": "tab:blue"}
 LOG_SPAN = 10.0  # a positive axis spanning more than this factor is drawn in log scale
 
 
@@ -89,15 +94,16 @@ def _log(values) -> bool:
 
 
 def _series(rows, key: str, layout, categories) -> list[tuple]:
-    """(group, attr, x, mean, std) of each line: attr "stats" or "nominal"."""
+    """(group, attr, x, mean, std) of each line: attr "stats" (the main controller) or the
+    name of a controller run beside it."""
     x_key, numeric, by = layout
     groups, _ = _groups(rows, by)
     out = []
     for name, members in groups.items():
-        for attr in ("stats", "nominal"):
+        for attr in ("stats", *variant_names(rows)):
             pts = []
             for r in members:
-                stat = getattr(r, attr).get(key)
+                stat = (r.stats if attr == "stats" else r.variants.get(attr, {})).get(key)
                 if stat is None or stat[2] == 0:
                     continue
                 xv = r.setting[x_key] if x_key else ""
@@ -109,13 +115,13 @@ def _series(rows, key: str, layout, categories) -> list[tuple]:
     return out
 
 
-def _merged_nominal(series) -> tuple | None:
-    """The groups' nominal series as one (pos, mean, std), where they agree at every x they
-    share (the same law, whatever the group, some groups missing some x where a job failed);
-    None where they differ."""
+def _merged(series, variant: str) -> tuple | None:
+    """The groups' series of the controller ``variant`` (run beside the main one) as one (pos,
+    mean, std), where they agree at every x they share (a law without a GP, the same whatever
+    the group, some groups missing some x where a job failed); None where they differ."""
     at: dict = {}
     for _name, attr, pos, mean, std in series:
-        if attr != "nominal":
+        if attr != variant:
             continue
         for p, m, sd in zip(pos.tolist(), mean.tolist(), std.tolist(), strict=True):
             if p in at and not math.isclose(at[p][0], m, rel_tol=1e-9):
@@ -140,10 +146,12 @@ def _log_scale(ys) -> bool:
 def _draw(
     ax, key: str, label: str, rows, layout, colors, panel: str = "", style=None, logy=None
 ) -> list:
-    """One metric on ``ax``: lines with a ± std band over a numeric x, points with ± std bars
-    over categories (side by side per group); returns the legend handles, the nominal law's
-    last. ``panel`` (the facet's values) is added to the title; ``style`` ({group: (colour,
-    marker)}) and ``logy`` are those of every panel of a figure (None: this panel's own)."""
+    """One metric on ``ax``: lines with a ± std band over a numeric x, points with ± std bars over
+    categories (side by side per group); returns the legend handles, those of the
+    controllers run beside the main one last (the nominal law dashed, the others dotted;
+    each drawn once, in its own colour, where it agrees across the groups). ``panel`` (the
+    facet's values) is added to the title; ``style`` ({group: (colour, marker)}) and
+    ``logy`` are those of every panel of a figure (None: this panel's own)."""
     x_key, numeric, by = layout
     categories = _categories(rows, x_key)
     collapsed = _groups(rows, by)[1]
@@ -152,17 +160,21 @@ def _draw(
     logy = _log_scale(ys) if logy is None else logy
     names = list(dict.fromkeys(s[0] for s in series))
     style = _styles(rows, by, names, colors, collapsed) if style is None else style
-    merged = _merged_nominal(series) if len(names) > 1 or len(style) > 1 else None
-    if merged is not None:  # the same nominal law in every group: drawn once, in grey, last
-        series = [s for s in series if s[1] != "nominal"] + [("nominal", "nominal", *merged)]
+    beside = variant_names(rows)
+    merged = set()
+    for v in beside:  # the same law in every group: drawn once, in its own colour, last
+        one = _merged(series, v) if len(names) > 1 or len(style) > 1 else None
+        if one is not None:
+            series = [s for s in series if s[1] != v] + [(v, v, *one)]
+            merged.add(v)
     drawn = []
     for name, attr, pos, mean, std in series:
         color, marker = style[name] if name in style else ("0.4", "o")
-        tag = name if attr == "stats" else f"{name} (nominal)"
-        if attr == "nominal":
-            marker = "x"
-            if merged is not None:
-                color, tag = "0.4", "nominal"
+        tag = name if attr == "stats" else f"{name} ({attr})"
+        if attr != "stats":
+            marker = "x" if attr == NOMINAL else "+"
+            if attr in merged:
+                color, tag = BESIDE_COLOR.get(attr, "0.6"), attr
         # a log axis: a band whose lower edge would not be positive is drawn down to a tenth
         # of the mean; a linear one: a metric that is never negative (every mean >= 0: a
         # norm, a time, a count) has its band stop at 0
@@ -173,7 +185,7 @@ def _draw(
             (h,) = ax.plot(
                 pos,
                 mean,
-                "-" if attr == "stats" else "--",
+                "-" if attr == "stats" else ("--" if attr == NOMINAL else ":"),
                 marker=marker,
                 color=color,
                 label=tag,
@@ -183,7 +195,7 @@ def _draw(
                 ax.fill_between(pos, mean - lo, mean + std, color=color, alpha=0.18, lw=0)
         else:
             shift = 0.0 if numeric else 0.12 * (names.index(name) - (len(names) - 1) / 2)
-            shift += 0.06 if attr == "nominal" and not numeric else 0.0
+            shift += 0.06 * (1 + beside.index(attr)) if attr != "stats" and not numeric else 0.0
             h = ax.errorbar(
                 pos + shift,
                 mean,
@@ -327,7 +339,7 @@ def save_report_figures(
         for ax, (suffix, sub, lay) in zip(axes, panels, strict=True):
             style, logy = shared[key] if shared else (None, None)
             handles += _draw(ax, key, labels.get(key, key), sub, lay, colors, suffix, style, logy)
-        handles = _legend_handles(handles)
+        handles = _legend_handles(handles, variant_names(rows))
         if len(panels) == 1 and len(handles) > 1:
             axes[0].legend(handles=handles, fontsize=8)
         elif len(handles) > 1:
@@ -351,7 +363,7 @@ def save_report_figures(
         handles = handles + drawn if shared else max(handles, drawn, key=len)
     for ax in axes[len(cells) :]:
         ax.set_visible(False)
-    handles = _legend_handles(handles)
+    handles = _legend_handles(handles, variant_names(rows))
     if len(handles) > 1:
         fig.legend(
             handles=handles, loc="outside lower center", ncols=min(4, len(handles)), fontsize=9
@@ -389,9 +401,14 @@ def _shared(panels, keys, colors) -> dict:
     return out
 
 
-def _legend_handles(handles: list) -> list:
-    """One handle per label, in order of first appearance, the nominal law's last."""
+def _legend_handles(handles: list, beside: list[str]) -> list:
+    """One handle per label, in order of first appearance, those of the controllers run beside
+    the main one (``beside``: their names) last."""
     seen: dict = {}
     for h in handles:
         seen.setdefault(h.get_label(), h)
-    return sorted(seen.values(), key=lambda h: "nominal" in h.get_label())
+
+    def late(label: str) -> bool:
+        return label in beside or any(label.endswith(f" ({v})") for v in beside)
+
+    return sorted(seen.values(), key=lambda h: late(h.get_label()))

@@ -495,3 +495,42 @@ def test_the_title_names_at_most_eight_shared_overrides(tmp_path, monkeypatch, s
     more = [f"and {shared - named} more (summary.md)"] if shared > named else []
     assert seen["about"] == "; ".join([*fixed[:named], *more])
     assert all(f in (tmp_path / "summary.md").read_text() for f in fixed)
+
+
+@pytest.mark.parametrize(
+    ("main", "beside"),
+    [("learning", ("known", "nominal")),  # experiment=tetra: the oracle and the nominal law
+     ("nominal", ("learning",))],  # controller=nominal compare=[learning]
+)  # fmt: skip
+def test_every_controller_run_beside_the_main_one_is_pooled(tmp_path, main, beside):
+    """Each compare variant gets its own columns in summary.md and summary.csv, pooled over
+    the ok runs whose variant ended ok, its mean and sample std those of its members."""
+    drift = {0: ([1.0, 3.0], [2.0]), 1: ([5.0, 9.0], [4.0])}  # main's members, a variant's
+    for b, (mine, theirs) in drift.items():
+        for seed in (0, 1):
+            variants = {
+                v: {**run_metrics({"mean_velocity_drift": [x + 10 * k + seed for x in theirs]}),
+                    "controller": v}
+                for k, v in enumerate(beside)
+            }  # fmt: skip
+            m = run_metrics({"mean_velocity_drift": [x + seed for x in mine]}, compare=variants)
+            m["controller"] = main
+            make_job(tmp_path, f"{b}{seed}", [f"gp.budget={10 + b}", f"seed={seed}"], m)
+    report.write(tmp_path, ["mean_velocity_drift"], figures=False)
+    rows = {r["gp.budget"]: r for r in csv.DictReader((tmp_path / "summary.csv").open())}
+    for b, (mine, theirs) in drift.items():
+        row = rows[str(10 + b)]
+        want = [x + s for s in (0, 1) for x in mine]
+        assert float(row["mean_velocity_drift_mean"]) == pytest.approx(np.mean(want))
+        assert float(row["mean_velocity_drift_std"]) == pytest.approx(np.std(want, ddof=1))
+        for k, v in enumerate(beside):
+            got = [x + 10 * k + s for s in (0, 1) for x in theirs]
+            assert float(row[f"mean_velocity_drift_{v}_mean"]) == pytest.approx(np.mean(got))
+            assert float(row[f"mean_velocity_drift_{v}_std"]) == pytest.approx(np.std(got, ddof=1))
+            assert int(row[f"mean_velocity_drift_{v}_n"]) == 2
+    md = (tmp_path / "summary.md").read_text()
+    header = next(line for line in md.splitlines() if line.startswith("| gp.budget"))
+    want = ["drift [length/s]", *(f"drift [length/s] ({v})" for v in beside)]
+    assert header.split(" | ")[2:] == [*want[:-1], want[-1] + " |"]
+    names = ", ".join(beside)
+    assert f'the main controller ({main}); "(name)": the controller run beside it ({names})' in md

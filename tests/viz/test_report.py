@@ -210,3 +210,34 @@ def test_summary_png_is_titled_with_what_every_job_shares(
     assert title[0] == f"{tmp_path.name}: {spread}"
     assert title[1 : 1 + len(lines)] == lines and len(title) >= 1 + len(lines)
     assert all(len(t) <= 120 for t in title[1:])
+
+
+@pytest.mark.parametrize("agree", [True, False])
+def test_each_controller_run_beside_is_a_line_of_its_own_drawn_once_where_groups_agree(
+    tmp_path, agree
+):
+    """compare=[known,nominal] over two kernels: the oracle dotted and the nominal law dashed,
+    each one line (its own colour) where its values do not depend on the kernel, else one per
+    kernel named "<kernel> (<controller>)"; their legend entries after the kernels'."""
+    n = 0
+    for kernel in ("rbf", "matern"):
+        for b in (10, 25, 50):
+            known = 2.0 * b + (0 if agree or kernel == "rbf" else 1)
+            compare = {"known": run_metrics({"mean_velocity_drift": [known]}),
+                       "nominal": run_metrics({"mean_velocity_drift": [300.0]})}  # fmt: skip
+            m = run_metrics({"mean_velocity_drift": [b + (kernel == "rbf")]}, compare=compare)
+            make_job(tmp_path, n, [f"kernel={kernel}", f"gp.budget={b}"], m)
+            n += 1
+    swept, rows = report.aggregate(report.jobs(tmp_path), ["mean_velocity_drift"])
+    layout = report_figures.figure_layout(swept, rows)
+    ax = Figure().add_subplot()
+    drawn = report_figures._draw(ax, "mean_velocity_drift", "drift", rows, layout, ["C0", "C1"])
+    labels = [h.get_label() for h in report_figures._legend_handles(drawn, ["known", "nominal"])]
+    known = ["known"] if agree else ["kernel=matern (known)", "kernel=rbf (known)"]
+    assert labels == ["kernel=matern", "kernel=rbf", *known, "nominal"]
+    lines = {h.get_label(): h for h in drawn}
+    assert lines["nominal"].get_linestyle() == "--"
+    assert all(lines[k].get_linestyle() == ":" for k in known)
+    if agree:
+        assert lines["known"].get_color() == "tab:green"
+        np.testing.assert_array_equal(lines["known"].get_ydata(), [20.0, 50.0, 100.0])

@@ -35,7 +35,7 @@ import yaml
 from flockgp.artifacts import atomic_write
 from flockgp.errors import OneLineParser, ParameterError
 from flockgp.metrics import with_unit
-from flockgp.study.values import shown, sort_key
+from flockgp.study.values import NOMINAL, shown, sort_key, variant_names
 
 __all__ = [
     "BUDGET_KEYS",
@@ -97,7 +97,6 @@ NO_RESULT = ("resume", "progress", "verbose", "figures", "figure_format")
 NOT_A_SETTING = ("seed", *NO_RESULT)
 #: the most shared overrides that summary.png's title names
 TITLE_OVERRIDES = 8
-NOMINAL = "nominal"
 NONE = (math.nan, math.nan, 0)  # (mean, std, n) of no sample
 
 
@@ -443,18 +442,6 @@ def aggregate(all_jobs: list[Job], keys=DEFAULT_KEYS) -> tuple[list[str], list[R
                 }
     order = sorted(rows, key=lambda t: [sort_key(v) for v in t])
     return swept, [rows[t] for t in order]
-
-
-def variant_names(rows: list[Row]) -> list[str]:
-    """The controllers run beside the main one in any row, in the order the runs ran them.
-
-    Args:
-        rows: the report's rows (:func:`aggregate`).
-
-    Returns:
-        list: their names (metrics.json's ``compare`` keys).
-    """
-    return list(dict.fromkeys(name for r in rows for name in r.variants))
 
 
 def main_controllers(rows: list[Row]) -> list[str]:

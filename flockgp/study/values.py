@@ -1,12 +1,15 @@
 """A swept value (an override's value as written, ``gp.budget=50``: "50") read as a number,
-ordered and shortened, alike in a sweep report's tables (:mod:`flockgp.study.report`) and its
-figures (:mod:`flockgp.viz.report`)."""
+ordered and shortened, and the controllers pooled beside the main one, alike in a sweep
+report's tables (:mod:`flockgp.study.report`) and its figures (:mod:`flockgp.viz.report`)."""
 
 from __future__ import annotations
 
 import math
 
-__all__ = ["number", "short", "shown", "sort_key"]
+__all__ = ["NOMINAL", "number", "short", "shown", "sort_key", "variant_names"]
+
+#: the nominal law's controller preset (``compare=[nominal]``)
+NOMINAL = "nominal"
 
 
 def number(value: str) -> float | None:
@@ -66,3 +69,15 @@ def shown(values) -> dict[str, str]:
     values = set(values)
     shorts = {v: short(v) for v in values}
     return shorts if len(set(shorts.values())) == len(values) else {v: v for v in values}
+
+
+def variant_names(rows) -> list[str]:
+    """The controllers run beside the main one in any of a report's rows, in the order run.
+
+    Args:
+        rows: the rows (:class:`flockgp.study.report.Row`: ``variants`` by name).
+
+    Returns:
+        list: their names (metrics.json's ``compare`` keys).
+    """
+    return list(dict.fromkeys(name for r in rows for name in r.variants))

@@ -19,8 +19,7 @@ from matplotlib.ticker import NullLocator
 
 from flockgp.artifacts import atomic_write
 from flockgp.metrics import with_unit
-from flockgp.study.report import NOMINAL, variant_names
-from flockgp.study.values import number, shown, sort_key
+from flockgp.study.values import NOMINAL, number, shown, sort_key, variant_names
 
 __all__ = ["facets", "figure_layout", "save_report_figures"]
 

@@ -68,6 +68,21 @@ def _refuse(line: str, code: int) -> None:
     sys.exit(code)
 
 
+def _as_number_of(config, key: str, value):
+    """``value`` (a string Hydra did not parse as a number: "00", "010") as the number a number
+    key of ``config`` takes it for; any other value as given."""
+    if not isinstance(value, str) or config is None:
+        return value
+    current = OmegaConf.select(config, key, default=None, throw_on_missing=False)
+    kind = type(current)
+    if kind not in (int, float):  # bool is no number key here
+        return value
+    try:
+        return kind(value)
+    except ValueError:
+        return value
+
+
 class SweepSummary(sweep.SweepProgress, Callback):
     """flockgp's Hydra callbacks: a single run's snapshot and lock; a multirun's lock, job
     count, progress lines, report and count by status (:mod:`flockgp.study.sweep`), with the
@@ -118,19 +133,25 @@ class SweepSummary(sweep.SweepProgress, Callback):
             self._lock = None
 
     @staticmethod
-    def repeated_value(overrides: list[str]) -> str | None:
-        """The first sweep override that lists one value twice (``seed=0,0``), as a line.
+    def repeated_value(overrides: list[str], config=None) -> str | None:
+        """The first sweep override that lists one value twice (``seed=0,0``; also written two
+        ways, ``sim.T=0.05,5e-2``, or ``seed=0,00`` for a number key of ``config``, which
+        takes "00" as 0), as a line.
 
         Such a sweep runs one job twice, and its report would count the two as two samples.
         """
         parser = OverridesParser.create(config_loader=GlobalHydra.instance().config_loader())
         for o in parser.parse_overrides(overrides):
             if o.is_sweep_override():
-                values = list(o.sweep_string_iterator())
-                twice = [v for i, v in enumerate(values) if v in values[:i]]
+                written = list(o.sweep_string_iterator())
+                values = [_as_number_of(config, o.key_or_group, v) for v in o.sweep_iterator()]
+                twice = [i for i, v in enumerate(values) if v in values[:i]]
                 if twice:
+                    i = twice[0]
+                    first = written[values.index(values[i])]
+                    same = written[i] if written[i] == first else f"{first} (as {written[i]})"
                     return (
-                        f"{o.key_or_group}={','.join(values)}: sweeps {twice[0]} twice (one job "
+                        f"{o.key_or_group}={','.join(written)}: sweeps {same} twice (one job "
                         "run twice, which the report would count as two samples)"
                     )
         return None
@@ -143,7 +164,7 @@ class SweepSummary(sweep.SweepProgress, Callback):
         params = [f"{k}={v}" for k, v in (config.hydra.sweeper.get("params") or {}).items()]
         try:
             task = OmegaConf.to_container(config.hydra.overrides.task, resolve=False)
-            twice = self.repeated_value(params + [str(o) for o in task])  # as written
+            twice = self.repeated_value(params + [str(o) for o in task], config)  # as written
         except Exception:  # noqa: BLE001 - the sweeper reports overrides it cannot parse
             twice = None
         if twice is not None:

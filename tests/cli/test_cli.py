@@ -444,11 +444,16 @@ def test_a_sweep_with_a_bad_value_is_refused_before_any_job(tmp_path):
     [
         (["seed=0,0"], "seed=0,0: sweeps 0 twice"),
         (["seed=0,1,1", "gp.budget=20,30"], "seed=0,1,1: sweeps 1 twice"),
+        # one value written two ways: the same job
+        (["seed=0,00"], "seed=0,00: sweeps 0 (as 00) twice"),
+        (["gp.budget=10,20,010"], "gp.budget=10,20,010: sweeps 10 (as 010) twice"),
+        (["sim.T=0.05,5e-2"], "sim.T=0.05,0.05: sweeps 0.05 twice"),  # as Hydra reads them
         (["seed=0,1", "hydra.output_subdir=null"], "hydra.output_subdir=None: a sweep finds"),
         (["seed=0,1", "hydra.output_subdir=cfg"], "hydra.output_subdir='cfg': a sweep finds"),
     ],
-    ids=["one-key", "among-others", "output-subdir-null", "output-subdir-other"],
-)
+    ids=["one-key", "among-others", "spelled-twice", "leading-zero", "exponent",
+         "output-subdir-null", "output-subdir-other"],
+)  # fmt: skip
 def test_a_sweep_that_lists_a_value_twice_is_refused(tmp_path, swept, line):
     """One job run twice would count as two samples in the report, and jobs without their
     .hydra folder are not found: refused before any job, one line naming the override, exit

@@ -107,8 +107,10 @@ class Job:
     Attributes:
         name: the job dir, relative to the sweep dir.
         overrides: {key: value as written}, from ``.hydra/overrides.yaml``.
-        status: ok, diverged, failed, interrupted, invalid, crashed, corrupt (a file of the
-            job that is not what it should be), stale (a job of an earlier sweep) or running.
+        status: the main controller's: ok (also where a controller run beside it did not
+            end ok: metrics.json's ``compare``), diverged, failed, interrupted, invalid,
+            crashed, corrupt (a file of the job that is not what it should be), stale (a job
+            of an earlier sweep) or running.
         metrics: its metrics.json, or None.
         error: why it is not ok (None where it is).
     """
@@ -203,11 +205,10 @@ def _job(sweep: Path, job: Path, current: str | None) -> Job:
         for part in ("members", "compare"):
             if not isinstance(metrics.get(part, {}), dict):
                 return Job(name, ov, "corrupt", None, f"metrics.json: '{part}' is not an object")
-        if not failed:
-            return Job(name, ov, "ok", metrics, None)
-        first = failed[0][1]
-        why = first.get("error") or f"stopped at t={first.get('stopped_at')}"
-        return Job(name, ov, str(first.get("status")), metrics, str(why))
+        if not failed or failed[0][1] is not metrics:  # the main controller ended ok: pooled
+            return Job(name, ov, "ok", metrics, None)  # (a variant that did not: listed)
+        why = metrics.get("error") or f"stopped at t={metrics.get('stopped_at')}"
+        return Job(name, ov, str(metrics.get("status")), metrics, str(why))
     if bad:
         return Job(name, ov, "corrupt", None, bad)
     error, bad = _read_json(job / "error.json")
@@ -546,16 +547,30 @@ def markdown(sweep_dir, all_jobs, swept, rows, keys, labels: dict, expected=None
             "stopped their data first), so that settings that differ only in budgets above "
             "what they reached hold the same data: " + _md("; ".join(notes)) + ".",
         ]
-    bad = [j for j in all_jobs if j.status != "ok" or _variant_failures(j)]
-    if not bad:  # no heading over an empty list
+    bad = [j for j in all_jobs if j.status != "ok"]
+    beside = [(j, n, m) for j in all_jobs if j.status == "ok" for n, m in _variant_failures(j)]
+    if not bad and not beside:  # no heading over an empty list
         done = "Every job ended ok, its variants too: all are pooled." if all_jobs else ""
         return "\n".join([*lines, "", done]).rstrip("\n") + "\n"
-    lines += ["", f"## Jobs not pooled ({len(bad)})", ""]
-    lines += ["| job | status | overrides | why |", "|---|---|---|---|"]
+    if bad:
+        lines += ["", f"## Jobs not pooled ({len(bad)})", ""]
+        lines += ["| job | status | overrides | why |", "|---|---|---|---|"]
     for j in bad:
-        status = j.status + "".join(f"; {n} {s}" for n, s in _variant_failures(j))
         ov = " ".join(f"{k}={v}" for k, v in j.overrides.items())
-        lines.append(f"| {j.name} | {status} | {_md(ov)} | {_md(j.error or '')} |")
+        lines.append(f"| {j.name} | {j.status} | {_md(ov)} | {_md(j.error or '')} |")
+    if beside:
+        lines += [
+            "",
+            f"## Controllers run beside that did not end ok ({len(beside)})",
+            "",
+            "Their jobs' main controller ended ok and is pooled; these variants are not.",
+            "",
+            "| job | controller | status | why |",
+            "|---|---|---|---|",
+        ]
+    for j, name, m in beside:
+        why = m.get("error") or f"stopped at t={m.get('stopped_at')}"
+        lines.append(f"| {j.name} | {_md(name)} | {m.get('status')} | {_md(why)} |")
     return "\n".join(lines) + "\n"
 
 
@@ -631,9 +646,10 @@ def unfilled(rows: list[Row]) -> list[str]:
     return out
 
 
-def _variant_failures(j) -> list[tuple[str, str]]:
+def _variant_failures(j) -> list[tuple[str, dict]]:
+    """(name, metrics) of the job's controllers run beside the main one that did not end ok."""
     compare = (j.metrics or {}).get("compare", {})
-    return [(n, m.get("status")) for n, m in compare.items() if m.get("status", "ok") != "ok"]
+    return [(n, m) for n, m in compare.items() if m.get("status", "ok") != "ok"]
 
 
 def table_csv(swept, rows, keys) -> str:

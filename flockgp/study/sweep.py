@@ -337,12 +337,17 @@ def sweep_summary(sweep_dir) -> tuple[str, int]:
 
     Returns:
         tuple: (line, code), the statuses counted (ok, diverged, failed, interrupted, invalid,
-        crashed, corrupt, running where a job left no record) with the jobs of each other
-        status named, and code 2 if a job had bad input, else 3 if one did not end ok, else 0.
+        crashed, corrupt, running where a job left no record; "<variant> diverged" where the
+        main controller ended ok and a controller run beside it did not) with the jobs of each
+        other status named, and code 2 if a job had bad input, else 3 if one did not end ok
+        (a variant included, as a single run exits 3), else 0.
     """
     statuses: dict[str, list[str]] = {}
     for job in report.jobs(sweep_dir):  # at a sweep's end, a job with no record was killed
         status = "killed" if job.status == "running" else job.status
+        beside = failed_variants(job.metrics) if status == "ok" else []
+        if beside:  # the main controller ended ok, a variant did not: "nominal diverged"
+            status = f"{beside[0][0]} {beside[0][1].get('status')}"
         statuses.setdefault(status, []).append(job.name)
     stale = statuses.pop("stale", [])
     expected = report.expected_jobs(sweep_dir)

@@ -94,7 +94,7 @@ def test_markdown_lists_every_job_not_pooled(sweep):
 @pytest.mark.parametrize("variant", ["ok", "diverged"])
 def test_a_report_whose_jobs_all_ended_ok_says_so_and_lists_none(tmp_path, variant):
     """No "Jobs not pooled (0)" heading over an empty list; a job whose compare variant
-    failed is listed, as it is not pooled whole."""
+    failed is pooled (its main controller ended ok), the variant listed apart, unpooled."""
     for i in range(2):
         m = run_metrics({"mean_velocity_drift": [1.0 + i]})
         m["compare"] = {"nominal": {**run_metrics({"mean_velocity_drift": [3.0]}),
@@ -102,12 +102,17 @@ def test_a_report_whose_jobs_all_ended_ok_says_so_and_lists_none(tmp_path, varia
         make_job(tmp_path, i, [f"gp.budget={10 * (i + 1)}"], m)
     report.write(tmp_path, figures=False)
     md = (tmp_path / "summary.md").read_text()
-    assert ("## Jobs not pooled" in md) is (variant != "ok")
+    assert "## Jobs not pooled" not in md  # the main controller ended ok in both jobs
     assert md.endswith("Every job ended ok, its variants too: all are pooled.\n") is (
         variant == "ok"
     )
+    assert ("## Controllers run beside that did not end ok (1)" in md) is (variant != "ok")
     if variant != "ok":
-        assert "## Jobs not pooled (1)" in md and "| 1 | diverged; nominal diverged |" in md
+        assert "| 1 | nominal | diverged | stopped at t=None |" in md
+    rows = list(csv.DictReader((tmp_path / "summary.csv").open()))
+    assert [r["mean_velocity_drift_n"] for r in rows] == ["1", "1"]  # the main: pooled
+    assert [r["mean_velocity_drift_nominal_n"] for r in rows] == ["1", "1" if variant == "ok"
+                                                                   else "0"]  # fmt: skip
 
 
 @pytest.mark.parametrize("batch", [True, False], ids=["members", "scalars-only"])

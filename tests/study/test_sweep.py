@@ -249,8 +249,11 @@ def test_a_sweep_ends_with_its_report(tmp_path, capsys):
         ({"0": "ok", "1": "corrupt"}, 3, ["1 corrupt", "1 ok", "corrupt: jobs 1"]),
         ({"0": "ok", "1": "stale"}, 0, ["1 ok", "; stale, of an earlier sweep: jobs 1"]),
         ({"0": "ok", "1": "interrupted"}, 3, ["1 interrupted"]),
+        # the main controller ok, the nominal law beside it diverged: said, exit 3 as a run's
+        ({"0": "ok", "1": "beside-diverged"}, 3, ["1 ok", "1 nominal diverged",
+                                                  "nominal diverged: jobs 1"]),
     ],
-)
+)  # fmt: skip
 @pytest.mark.parametrize("announced", [None, 3])
 def test_the_count_at_a_sweeps_end(tmp_path, records, code, words, announced):
     write_json(tmp_path / "sweep.json", {"id": "this", "jobs": announced})
@@ -259,8 +262,11 @@ def test_the_count_at_a_sweeps_end(tmp_path, records, code, words, announced):
         (folder / ".hydra").mkdir(parents=True)
         rundir.claim(folder, {"job": job}, [f"a={job}"], resume=False, key="k",
                      sweep="old" if status == "stale" else "this")  # fmt: skip
-        if status in ("ok", "diverged", "failed", "interrupted", "stale"):
-            metrics = {"controller": "c", "status": "ok" if status == "stale" else status}
+        if status in ("ok", "diverged", "failed", "interrupted", "stale", "beside-diverged"):
+            main = status if status in ("diverged", "failed", "interrupted") else "ok"
+            metrics = {"controller": "c", "status": main}
+            if status == "beside-diverged":
+                metrics["compare"] = {"nominal": {"status": "diverged", "stopped_at": 1.2}}
             write_json(folder / "metrics.json", metrics)
         elif status == "corrupt":
             (folder / "metrics.json").write_text('{"contr')

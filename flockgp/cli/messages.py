@@ -70,9 +70,15 @@ def start_line(label: str, out_dir) -> str:
 RATIOS = (("|delta|", "velocity_disagreement_final"), ("drift", "mean_velocity_drift"))
 
 
+#: a ratio beyond this (or below its inverse) is one of round-off (the known model's drift,
+#: 1e-13, against the nominal law's 49): the two values are given instead
+ROUNDOFF_RATIO = 1e9
+
+
 def _ratios(main: dict, nominal: dict) -> str:
     """``|delta| 321x lower, drift 17x lower``: nominal's over the main run's (or the inverse,
-    ``higher``, where the main run's is the larger), where both runs ended ok."""
+    ``higher``, where the main run's is the larger), where both runs ended ok; ``drift 1.79e-13
+    against 49.2`` where one is round-off beside the other (:data:`ROUNDOFF_RATIO`)."""
     if main.get("status", "ok") != "ok" or nominal.get("status", "ok") != "ok":
         return ""
     out = []
@@ -80,10 +86,18 @@ def _ratios(main: dict, nominal: dict) -> str:
         a, b = main.get(key), nominal.get(key)
         if a is not None and b is not None and a > 0 and b > 0:
             r = b / a
-            out.append(
-                f"{name} {_times(r)}x lower" if r >= 1 else f"{name} {_times(1 / r)}x higher"
-            )
+            if not 1 / ROUNDOFF_RATIO <= r <= ROUNDOFF_RATIO:
+                out.append(f"{name} {a:.3g} against {b:.3g}")
+            else:
+                out.append(
+                    f"{name} {_times(r)}x lower" if r >= 1 else f"{name} {_times(1 / r)}x higher"
+                )
     return ", ".join(out)
+
+
+def _percent(p: float) -> str:
+    """A percentage to 2 digits (0.31, 8.1, 12), whole from 100 on (190, not 1.9e+02)."""
+    return f"{p:.0f}" if p >= 99.5 else f"{p:.2g}"
 
 
 def _times(r: float) -> str:
@@ -113,13 +127,20 @@ def end_line(metrics: dict, out_dir, elapsed: float | None = None, gps=None) -> 
         )
         gp = m.get("gp") or (gps or {}).get(name)
         if m.get("force_error_relative") is not None and gp is not None:
-            text += f", force error {100 * m['force_error_relative']:.2g}%"
+            text += f", force error {_percent(100 * m['force_error_relative'])}%"
         gp, status = gp or {}, m.get("status", "ok")
         short = gp.get("m") is not None and gp.get("budget") is not None
         if status == "ok" and short and gp["m"] < gp["budget"]:  # a run cut short: its status
             text += f", budget not filled ({gp['m']} of {gp['budget']} points)"
-        if status != "ok":
-            text += f" ({status})"
+        if status != "ok":  # the values are its last record's, not the horizon's
+            at, stop = (m.get(k) for k in ("t_final", "stopped_at"))
+            if isinstance(at, (int, float)):
+                text += f" at t = {at:.3g} s"
+            text += (
+                f" ({status} at t = {stop:.3g} s)"
+                if isinstance(stop, (int, float))
+                else f" ({status})"
+            )
         parts.append(text)
     nominal = metrics.get("compare", {}).get("nominal")
     if nominal is not None and metrics["controller"] != "nominal":

@@ -25,6 +25,9 @@ def _metrics(delta: float, drift: float, status: str = "ok", wall: float = 1.0) 
         # near 1, the decimals that tell the ratio from 1
         ((82.9, 10.0), (82.8, 10.2), "|delta| 1.00x higher, drift 1.02x lower"),
         ((1.0, 10.0), (1.5, 19.9), "|delta| 1.50x lower, drift 1.99x lower"),
+        # the known model's drift is round-off: the two values, not a ratio of 2.7e+14
+        ((0.2, 1.79e-13), (66.0, 49.2), "|delta| 330x lower, drift 1.79e-13 against 49.2"),
+        ((0.2, 49.2e-8), (66.0, 49.2), "|delta| 330x lower, drift 1e+08x lower"),
     ],
 )
 def test_the_end_line_compares_the_main_run_with_the_nominal_law(learning, nominal, want):
@@ -84,13 +87,16 @@ def test_a_run_dir_is_named_by_its_overrides_shortened(overrides, want):
         ({"m": 80, "budget": 200}, "ok", ", budget not filled (80 of 200 points)"),
         ({"m": 200, "budget": 200}, "ok", None),
         ({"m": None, "budget": 200}, "ok", None),
-        # a run cut short says why, not that its budget was not filled
-        ({"m": 0, "budget": 400}, "diverged", " (diverged)"),
-        ({"m": 30, "budget": 400}, "interrupted", " (interrupted)"),
+        # a run cut short says why and when (its numbers are its last record's), not that
+        # its budget was not filled
+        ({"m": 0, "budget": 400}, "diverged", "% at t = 0 s (diverged at t = 0.01 s)"),
+        ({"m": 30, "budget": 400}, "interrupted", "% at t = 0 s (interrupted at t = 0.01 s)"),
     ],
 )  # fmt: skip
 def test_the_end_line_says_where_the_budget_was_not_filled(gp, status, note):
     metrics = {"controller": "learning", **_metrics(0.2, 10.0), "gp": gp, "status": status}
+    if status != "ok":
+        metrics.update(t_final=0.0, stopped_at=0.01)
     metrics["force_error_relative"] = 0.016
     line = end_line(metrics, None)
     assert "force error 1.6%" in line
@@ -150,3 +156,15 @@ def test_a_compare_variants_gp_report_reaches_the_end_line():
         "400 points)" in line
     )
     assert "nominal: |e| 1, |delta| 66, drift 170 |" in line
+
+
+@pytest.mark.parametrize(
+    ("relative", "want"),
+    [(0.0031, "0.31%"), (0.081, "8.1%"), (0.994, "99%"), (1.0, "100%"), (1.9, "190%"),
+     (123.4, "12340%")],
+)  # fmt: skip
+def test_the_force_error_is_a_plain_percentage(relative, want):
+    """Not 1e+02% or 1.9e+02%."""
+    metrics = {"controller": "learning", **_metrics(0.2, 10.0), "gp": {"m": 10, "budget": 10}}
+    metrics["force_error_relative"] = relative
+    assert f"force error {want}" in end_line(metrics, None)

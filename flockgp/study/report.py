@@ -806,9 +806,13 @@ def main(argv=None) -> int:
         )
         return 2
     if not jobs(sweep):
-        print(
-            f"flockgp.report: error: no job (.hydra/overrides.yaml) under {sweep}", file=sys.stderr
+        why = (
+            "is a run's dir, not a sweep's: a report pools the jobs below a sweep dir "
+            "(hydra.sweep.dir)"
+            if (sweep / ".hydra" / "overrides.yaml").is_file()
+            else "holds no job (.hydra/overrides.yaml) below it"
         )
+        print(f"flockgp.report: error: sweep_dir={args.sweep_dir!r} {why}", file=sys.stderr)
         return 2
     asked = [k for k in args.keys.split(",") if k]
     keys = (*DEFAULT_KEYS, *objectives(sweep), *asked)

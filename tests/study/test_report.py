@@ -174,7 +174,13 @@ def test_the_cli_writes_the_report_and_checks_its_argument(sweep, tmp_path, caps
     assert report.main([str(tmp_path / "nowhere")]) == 2
     (tmp_path / "empty").mkdir()
     assert report.main([str(tmp_path / "empty")]) == 2
-    assert "no job" in capsys.readouterr().err
+    assert "holds no job (.hydra/overrides.yaml) below it" in capsys.readouterr().err
+    one = make_job(tmp_path, "a-run", ["gp.budget=10"], run_metrics({"drift": [1.0]}))
+    assert report.main([str(one)]) == 2  # a single run's dir: what it is, in one line
+    err = capsys.readouterr().err.strip()
+    why = "is a run's dir, not a sweep's: a report pools the jobs below a sweep dir"
+    assert err == f"flockgp.report: error: sweep_dir={str(one)!r} {why} (hydra.sweep.dir)"
+    assert not (one / "summary.md").exists()
 
 
 def test_figures_are_written_one_per_metric_and_combined(sweep):

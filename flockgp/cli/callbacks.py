@@ -133,6 +133,17 @@ class SweepSummary(sweep.SweepProgress, Callback):
             self._lock = None
 
     @staticmethod
+    def swept_keys(overrides: list[str]) -> list[str]:
+        """The keys of ``overrides`` that sweep more than one value, by Hydra's parser."""
+        parser = OverridesParser.create(config_loader=GlobalHydra.instance().config_loader())
+        keys = (
+            o.key_or_group
+            for o in parser.parse_overrides(overrides)
+            if o.is_sweep_override() and len(list(o.sweep_string_iterator())) > 1
+        )
+        return list(dict.fromkeys(keys))
+
+    @staticmethod
     def repeated_value(overrides: list[str], config=None) -> str | None:
         """The first sweep override that lists one value twice (``seed=0,0``; also written two
         ways, ``sim.T=0.05,5e-2``, or ``seed=0,00`` for a number key of ``config``, which

@@ -49,6 +49,7 @@ __all__ = [
     "check_keys",
     "check_one_sweep",
     "collect",
+    "declared_keys",
     "fixed_overrides",
     "jobs",
     "main",
@@ -402,21 +403,24 @@ def _stats(values: list[float]) -> tuple[float, float, int]:
     return float(a.mean()), float(a.std(ddof=1)) if len(a) > 1 else math.nan, len(a)
 
 
-def swept_keys(all_jobs: list[Job]) -> list[str]:
-    """The override keys whose value differs between jobs (less seed and the like), in the
-    order they were written."""
+def swept_keys(all_jobs: list[Job], declared=()) -> list[str]:
+    """The override keys whose value differs between jobs, or that the sweep declared swept
+    (``declared``: a partial sweep's jobs may all hold one value), less seed and the like, in
+    the order they were written."""
     keys: list[str] = []
     for j in all_jobs:
         keys += [k for k in j.overrides if k not in keys and k not in NOT_A_SETTING]
-    return [k for k in keys if len({j.overrides.get(k, "") for j in all_jobs}) > 1]
+    return [k for k in keys if k in declared or len({j.overrides.get(k, "") for j in all_jobs}) > 1]
 
 
-def aggregate(all_jobs: list[Job], keys=DEFAULT_KEYS) -> tuple[list[str], list[Row]]:
+def aggregate(all_jobs: list[Job], keys=DEFAULT_KEYS, declared=()) -> tuple[list[str], list[Row]]:
     """The swept keys and one Row per setting, sorted by the settings' values.
 
     Args:
         all_jobs: the sweep's jobs (:func:`jobs`).
         keys: the metrics.json keys to pool (a dotted key reads a nested one).
+        declared: the keys the sweep declared swept (:func:`declared_keys`), swept even where
+            the jobs written so far hold one value.
 
     Returns:
         tuple: (swept keys, rows).
@@ -425,7 +429,7 @@ def aggregate(all_jobs: list[Job], keys=DEFAULT_KEYS) -> tuple[list[str], list[R
     all_jobs = [
         j for j in all_jobs if j.status != "stale" and (j.overrides or j.status != "corrupt")
     ]
-    swept = swept_keys(all_jobs)
+    swept = swept_keys(all_jobs, declared)
     rows: dict[tuple, Row] = {}
     for j in all_jobs:
         setting = {k: j.overrides.get(k, "") for k in swept}
@@ -714,6 +718,23 @@ def expected_jobs(sweep_dir) -> int | None:
     return n if isinstance(n, int) and not isinstance(n, bool) else None
 
 
+def declared_keys(sweep_dir) -> list[str]:
+    """The override keys the sweep declared swept at its start (sweep.json's ``swept``).
+
+    Those are the basic sweeper's overrides of more than one value: a partial sweep's report
+    keeps them as columns.
+
+    Args:
+        sweep_dir: the sweep's directory.
+
+    Returns:
+        list: the keys (``gp.budget``, ``kernel``, ``gp/data``); [] where unknown.
+    """
+    keys = sweep_state(sweep_dir).get("swept")
+    ok = isinstance(keys, list) and all(isinstance(k, str) for k in keys)
+    return [k.lstrip("+") for k in keys] if ok else []
+
+
 def sweep_id(sweep_dir) -> str | None:
     """The id of the sweep that writes (or last wrote) ``sweep_dir``, from its sweep.json.
 
@@ -748,12 +769,13 @@ def write(sweep_dir, keys=DEFAULT_KEYS, figures: bool = True) -> list[Path]:
     sweep = Path(sweep_dir)
     check_one_sweep(sweep)
     all_jobs = jobs(sweep)
-    varied = swept_keys(all_jobs)
+    declared = declared_keys(sweep)
+    varied = swept_keys(all_jobs, declared)
     policy = any(k == "gp/data" or k.startswith("gp.data.") for k in varied)
     learns = any(isinstance((j.metrics or {}).get("gp"), dict) for j in all_jobs)
     budget = BUDGET_KEYS if "gp.budget" in varied and learns else ()  # the main controller's
     keys = tuple(dict.fromkeys((*keys, *(POLICY_KEYS if policy else ()), *budget)))
-    swept, rows = aggregate(all_jobs, keys)
+    swept, rows = aggregate(all_jobs, keys, declared)
     md = markdown(sweep, all_jobs, swept, rows, keys, LABELS, expected_jobs(sweep))
     paths = [_write_text(sweep / "summary.csv", table_csv(swept, rows, keys))]
     paths.append(_write_text(sweep / "summary.md", md))

@@ -76,6 +76,26 @@ def finished_jobs(sweep_dir, this_sweep: bool = True) -> int:
     return count
 
 
+def declared_sweep(config, swept_keys) -> list[str] | None:
+    """The keys the basic sweeper of ``config`` sweeps over more than one value.
+
+    Args:
+        config: the composed Hydra config (its ``hydra.sweeper`` and overrides).
+        swept_keys: ``swept_keys(overrides)`` -> those keys (Hydra's parser).
+
+    Returns:
+        The keys; None for another sweeper, or overrides that do not parse.
+    """
+    sweeper = config.hydra.sweeper
+    if not str(sweeper.get("_target_", "")).endswith("BasicSweeper"):
+        return None
+    params = [f"{k}={v}" for k, v in (sweeper.get("params") or {}).items()]
+    try:
+        return list(swept_keys(params + list(config.hydra.overrides.task)))
+    except Exception:  # noqa: BLE001 - a courtesy to the report; the sweeper reports errors
+        return None
+
+
 def expected_jobs(config, count_jobs) -> int | None:
     """The job count N for the sweeper of ``config``, where it can be known.
 
@@ -142,6 +162,21 @@ class SweepProgress:
         """
         raise NotImplementedError
 
+    @staticmethod
+    def swept_keys(overrides: list[str]) -> list[str]:
+        """The keys of ``overrides`` that sweep more than one value (the subclass's, by Hydra).
+
+        Args:
+            overrides: the sweep's overrides.
+
+        Returns:
+            The keys, as the jobs' overrides name them.
+
+        Raises:
+            NotImplementedError: here, in the Hydra-free base class.
+        """
+        raise NotImplementedError
+
     def on_multirun_start(self, config, **kwargs) -> None:
         """Write the job count and the start time to ``<sweep dir>/sweep.json``.
 
@@ -161,6 +196,7 @@ class SweepProgress:
                 file=sys.stderr,
             )
         state = {"jobs": expected_jobs(config, self.count_jobs), "started": time.time()}
+        state["swept"] = declared_sweep(config, self.swept_keys)  # a partial sweep's columns
         state["id"] = uuid.uuid4().hex  # this sweep's jobs record it (flockgp.rundir.claim)
         state["done_at_start"] = finished_jobs(sweep, this_sweep=False)
         write_json(sweep / STATE, state)

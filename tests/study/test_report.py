@@ -545,3 +545,20 @@ def test_every_controller_run_beside_the_main_one_is_pooled(tmp_path, main, besi
     assert header.split(" | ")[2:] == [*want[:-1], want[-1] + " |"]
     names = ", ".join(beside)
     assert f'the main controller ({main}); "(name)": the controller run beside it ({names})' in md
+
+
+@pytest.mark.parametrize("declared", [["gp.budget"], ["+gp.budget"], [], "gp.budget", [3]])
+def test_a_partial_sweep_keeps_the_keys_it_declared_swept(tmp_path, declared):
+    """An interrupted sweep of gp.budget=10,20,30 that wrote one job: gp.budget is still the
+    table's column, not a value "Same in every job" (sweep.json's ``swept``; a record that is
+    no list of keys is ignored)."""
+    (tmp_path / "sweep.json").write_text(json.dumps({"jobs": 3, "swept": declared}))
+    make_job(tmp_path, 0, ["gp.budget=10", "sim.T=2"], run_metrics({"drift": [1.0]}))
+    report.write(tmp_path, ["drift"], figures=False)
+    md = (tmp_path / "summary.md").read_text()
+    kept = declared in (["gp.budget"], ["+gp.budget"])
+    assert ("| gp.budget | jobs (ok) |" in md) is kept
+    same = "Same in every job: sim.T=2." if kept else "Same in every job: gp.budget=10, sim.T=2."
+    assert same in md and "1 jobs of 3 expected" in md
+    header = next(csv.reader((tmp_path / "summary.csv").open()))
+    assert (header[0] == "gp.budget") is kept

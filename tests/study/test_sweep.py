@@ -22,24 +22,29 @@ from flockgp.study import sweep
 
 # ------------------------------------------------------------------ the job count
 @pytest.mark.parametrize(
-    "overrides,want",
+    "overrides,want,swept",
     [
-        (["sim.T=0.2"], 1),
-        (["a=1,2,3", "b=x,y"], 3 * 2),
-        (["seed=range(0,5)", "gp.budget=25,50"], 5 * 2),
-        (["a=1,2", "b=7", "a=3,4,5"], 3),  # a key given twice: the last one counts
-        (["kernel=choice(rbf,matern)", "+x=1,2", "gp/data=first,window"], 2 * 2 * 2),
-        (["kernel=glob(*)"], len(list((CONF / "kernel").glob("*.yaml")))),
-        (["kernel=glob(matern*)", "seed=0,1"], 3 * 2),
+        (["sim.T=0.2"], 1, []),
+        (["a=1,2,3", "b=x,y"], 3 * 2, ["a", "b"]),
+        (["seed=range(0,5)", "gp.budget=25,50"], 5 * 2, ["seed", "gp.budget"]),
+        (["a=1,2", "b=7", "a=3,4,5"], 3, ["a"]),  # a key given twice: the last one counts
+        (["kernel=choice(rbf,matern)", "+x=1,2", "gp/data=first,window"], 2 * 2 * 2,
+         ["kernel", "x", "gp/data"]),
+        (["kernel=glob(*)"], len(list((CONF / "kernel").glob("*.yaml"))), ["kernel"]),
+        (["kernel=glob(matern*)", "seed=0,1"], 3 * 2, ["kernel", "seed"]),
+        (["kernel=glob(rb*)", "seed=0,1"], 2, ["seed"]),  # one option: not swept
     ],
-)
-def test_count_jobs_as_hydras_basic_sweeper(overrides, want):
+)  # fmt: skip
+def test_count_jobs_as_hydras_basic_sweeper(overrides, want, swept):
+    """The job count and the swept keys (sweep.json's ``swept``: a partial sweep's report
+    keeps them as columns) of the basic sweeper."""
     from hydra import initialize_config_module
 
     from flockgp.cli.callbacks import SweepSummary
 
     with initialize_config_module(config_module="flockgp.conf", version_base="1.3"):
         assert SweepSummary.count_jobs(overrides) == want
+        assert SweepSummary.swept_keys(overrides) == swept
 
 
 def _config(sweeper: dict, task=(), sweep_dir="multirun/x", **top):

@@ -504,12 +504,14 @@ def markdown(sweep_dir, all_jobs, swept, rows, keys, labels: dict, expected=None
     of = f" of {expected} expected" if expected else ""
     live = [j for j in all_jobs if j.status != "stale"]
     stale = len(all_jobs) - len(live)
+    partly = sum(j.status == "ok" and bool(_variant_failures(j)) for j in live)
     fixed = fixed_overrides(live, swept)
     seeds = sorted({j.overrides["seed"] for j in live if "seed" in j.overrides}, key=sort_key)
     lines = [
         f"# Sweep {sweep_dir}",
         "",
         f"{len(live)} jobs{of}: {_counts(live) or 'none'}"
+        + (f" ({partly} with a controller beside that did not end ok)" if partly else "")
         + (f"; {stale} stale, of an earlier sweep (not pooled)" if stale else "")
         + ". "
         f"Same in every job: {_md(', '.join(fixed) or 'nothing')}.",

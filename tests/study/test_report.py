@@ -103,6 +103,8 @@ def test_a_report_whose_jobs_all_ended_ok_says_so_and_lists_none(tmp_path, varia
     report.write(tmp_path, figures=False)
     md = (tmp_path / "summary.md").read_text()
     assert "## Jobs not pooled" not in md  # the main controller ended ok in both jobs
+    partly = " (1 with a controller beside that did not end ok)" if variant != "ok" else ""
+    assert f"2 jobs: 2 ok{partly}. Same in every job" in md
     assert md.endswith("Every job ended ok, its variants too: all are pooled.\n") is (
         variant == "ok"
     )

@@ -33,7 +33,7 @@ from flockgp.integrate import odeint_rk4, record_count
 from flockgp.layout import batch_major, to_agent_major
 from flockgp.monitor import Monitor, signal_held, stop_on_interrupt
 
-__all__ = ["DType", "SimConfig", "SimResult", "initial_state", "simulate"]
+__all__ = ["DType", "SimConfig", "SimResult", "check_initial_state", "initial_state", "simulate"]
 
 log = logging.getLogger(__name__)
 
@@ -220,6 +220,28 @@ def initial_state(fw: Framework, sim: SimConfig, seed: int = 0) -> Tensor:
     return to_agent_major(q0, v0).to(dtype=sim.torch_dtype, device=sim.device)
 
 
+def check_initial_state(framework: Framework, sim: SimConfig, seed: int = 0) -> None:
+    """Refuse a ``max_state`` that the initial state already exceeds (a run that would stop,
+    diverged, at its first step: bad input, known before the run).
+
+    Args:
+        framework: the framework (its q0, v0).
+        sim: the run's settings (its ``max_state``, batch and perturbations).
+        seed: of the batch members' perturbations.
+
+    Raises:
+        ParameterError: ``max_state``, naming the initial state's largest |q| or |v| entry.
+    """
+    top = float(initial_state(framework, sim, seed).abs().amax())
+    if not top <= sim.max_state:
+        raise ParameterError(
+            "max_state",
+            sim.max_state,
+            f"is below the initial state's largest |q| or |v| entry, {top:.4g}: the run would "
+            "stop, diverged, at its first step",
+        )
+
+
 def simulate(
     framework: Framework,
     controller: FlockingController,
@@ -250,7 +272,8 @@ def simulate(
 
     Raises:
         ParameterError: ``sim`` and its fields both given, a field out of range, a framework
-            that is not a Framework, or a controller made for another framework.
+            that is not a Framework, a controller made for another framework, or a
+            ``max_state`` below the initial state (:func:`check_initial_state`).
     """
     if sim is None:
         sim = SimConfig(**settings)
@@ -276,6 +299,7 @@ def simulate(
             controller.name,
             "its learner holds the data of an earlier run: make a new GPLearner for this one",
         )
+    check_initial_state(framework, sim, seed)
     controller.bind(sim.batch, sim.torch_dtype, sim.device)
     x0 = initial_state(framework, sim, seed)
     steps = sim.steps

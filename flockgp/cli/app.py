@@ -71,7 +71,7 @@ from flockgp.graphs import Framework
 from flockgp.integrate import record_count
 from flockgp.metrics import summary
 from flockgp.monitor import hold_interrupts, left_signal
-from flockgp.simulate import SimConfig, simulate
+from flockgp.simulate import SimConfig, check_initial_state, simulate
 from flockgp.study import report, sweep
 
 
@@ -375,6 +375,7 @@ def run_variants(
     nodes = {None: cfg.controller, **{v: controller_node(cfg, v) for v in others}}
     with config_group("sim"):  # before any controller or GP allocates for the batch
         runtime.check_run_memory(sim, graph.n, graph.dim, len(nodes))
+        check_initial_state(graph, sim, int(cfg.seed))
     ctrls = {v: make_controller(cfg, node, sim, graph, dist) for v, node in nodes.items()}
     check_compare(cfg)  # after the controllers' own errors (a prior's path, a learner's key)
     names = [c.name for c in ctrls.values()]

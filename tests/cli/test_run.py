@@ -18,8 +18,9 @@ import pytest
 import torch
 from _helpers import refusal
 
-from flockgp.cli.app import compared
+from flockgp.cli.app import build, compared
 from flockgp.control import FlockingController, closed_loop
+from flockgp.errors import ParameterError
 from flockgp.layout import agent_major, from_agent_major, to_agent_major
 from flockgp.run import ConfigError, compose, run_variants
 from flockgp.simulate import SimConfig, simulate
@@ -187,12 +188,29 @@ def test_forced_cholesky_failure_exits_3_and_keeps_artifacts(tmp_path):
     assert "Cholesky" in (out / "run.log").read_text()
 
 
-def test_a_state_beyond_the_bound_at_the_start_diverges_at_t0():
-    """The initial record is kept, so the run still has metrics (status diverged at t = 0)."""
-    runs = run_variants(compose(["graph=triangle", "controller=nominal", "sim.max_state=100"]))
-    m = runs["nominal"].metrics
-    assert m["status"] == "diverged" and 0 < m["stopped_at"] <= 0.01  # the first bound check
-    assert m["t_final"] == 0.0 and runs["nominal"].result.q.shape[0] == 1
+@pytest.mark.parametrize(
+    ("overrides", "top"),
+    [(["sim.max_state=100"], 220.0),  # the triangle's q0 entries reach 220
+     (["sim.max_state=221", "sim.batch=3", "sim.perturb_q=200"], None)],  # a perturbed member
+)  # fmt: skip
+def test_a_bound_the_initial_state_exceeds_is_refused_before_the_run(overrides, top):
+    """Known before the run (it would stop, diverged, at its first step): bad input, naming
+    the key and the initial state's largest entry, from the CLI and from simulate()."""
+    from flockgp.simulate import initial_state
+
+    cfg = compose(["graph=triangle", "controller=nominal", *overrides])
+    with pytest.raises(ConfigError) as info:
+        run_variants(cfg)
+    sim, graph, dist = build(cfg)
+    want = float(initial_state(graph, sim, 0).abs().amax())
+    assert want == top if top is not None else want > 221  # the member beyond it
+    assert str(info.value) == (
+        f"sim.max_state={sim.max_state}: is below the initial state's largest |q| or |v| entry, "
+        f"{want:.4g}: the run would stop, diverged, at its first step"
+    )
+    ctrl = FlockingController(graph)
+    with pytest.raises(ParameterError, match="^max_state="):
+        simulate(graph, ctrl, dist, sim)
 
 
 def test_an_unknown_key_shows_its_value():

@@ -221,8 +221,9 @@ def initial_state(fw: Framework, sim: SimConfig, seed: int = 0) -> Tensor:
 
 
 def check_initial_state(framework: Framework, sim: SimConfig, seed: int = 0) -> None:
-    """Refuse a ``max_state`` that the initial state already exceeds (a run that would stop,
-    diverged, at its first step: bad input, known before the run).
+    """Refuse a ``max_state`` that the initial state already exceeds.
+
+    Such a run would stop, diverged, at its first step: bad input, known before the run.
 
     Args:
         framework: the framework (its q0, v0).

@@ -343,8 +343,8 @@ class Variance(OnlineDataset):
         threshold: store where the posterior std (latent, max over outputs) exceeds
             ``threshold`` times the measurement noise std.
         acquire_until: nothing is stored after it (seconds); None: the rule alone stops it.
-        warmup: the first ``warmup`` samples of each data set are stored whatever the rule
-            says: hyperparameters fitted on a few nearly equal inputs can put the whole signal
+        warmup: the first ``warmup`` samples of each data set (all of its first ``budget``,
+            where ``warmup`` is larger) are stored whatever the rule says: hyperparameters fitted on a few nearly equal inputs can put the whole signal
             in the noise, and a posterior std that is then small everywhere would refuse every
             later sample.
         replace: which stored point a full data set replaces: ``"loo"``, the smallest

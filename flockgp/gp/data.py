@@ -344,9 +344,9 @@ class Variance(OnlineDataset):
             ``threshold`` times the measurement noise std.
         acquire_until: nothing is stored after it (seconds); None: the rule alone stops it.
         warmup: the first ``warmup`` samples of each data set (all of its first ``budget``,
-            where ``warmup`` is larger) are stored whatever the rule says: hyperparameters fitted on a few nearly equal inputs can put the whole signal
-            in the noise, and a posterior std that is then small everywhere would refuse every
-            later sample.
+            where ``warmup`` is larger) are stored whatever the rule says: hyperparameters
+            fitted on a few nearly equal inputs can put the whole signal in the noise, and a
+            posterior std that is then small everywhere would refuse every later sample.
         replace: which stored point a full data set replaces: ``"loo"``, the smallest
             leave-one-out variance (the point the others predict best, the most redundant);
             ``"oldest"``, the earliest sample; ``"largest_std"``, the largest leave-one-out

@@ -367,9 +367,9 @@ def save_report_figures(
         fig.legend(
             handles=handles, loc="outside lower center", ncols=min(4, len(handles)), fontsize=9
         )
-    counts = [r.stats[k][2] for r in rows for k in keys if k in r.stats]
-    spread = "mean ± std over seeds and batch members"
-    title = f"{sweep.name}: {spread if max(counts, default=0) > 1 else 'one sample per setting'}"
+    most = max((r.stats[k][2] for r in rows for k in keys if k in r.stats), default=0)
+    pooled = {0: "no run ended ok", 1: "one sample per setting"}
+    title = f"{sweep.name}: {pooled.get(most, 'mean ± std over seeds and batch members')}"
     fig.suptitle("\n".join([title, *_wrapped(about, 40 * ncols)]), fontsize=11)
     paths.append(_save(fig, sweep / "summary.png"))
     return paths

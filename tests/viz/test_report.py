@@ -191,7 +191,7 @@ def test_nan_sorts_after_every_number_and_before_words():
           + ";"]),  # wrapped at 40 characters per column of panels (3 here)
     ],
 )  # fmt: skip
-@pytest.mark.parametrize("members", [1, 2])
+@pytest.mark.parametrize("members", [0, 1, 2])
 def test_summary_png_is_titled_with_what_every_job_shares(
     tmp_path, monkeypatch, about, lines, members
 ):
@@ -202,11 +202,14 @@ def test_summary_png_is_titled_with_what_every_job_shares(
     )
     for i, b in enumerate((10, 25)):
         values = {k: [1.0 + i + j for j in range(members)] for k in report.DEFAULT_KEYS[:3]}
-        make_job(tmp_path, i, [f"gp.budget={b}"], run_metrics(values, fit_time=0.5))
+        status = "ok" if members else "diverged"  # none pooled
+        make_job(tmp_path, i, [f"gp.budget={b}"], run_metrics(values, status, fit_time=0.5))
     swept, rows = report.aggregate(report.jobs(tmp_path), report.DEFAULT_KEYS[:3])
     report_figures.save_report_figures(tmp_path, swept, rows, report.DEFAULT_KEYS[:3], {}, about)
     title = saved["summary.png"].get_suptitle().split("\n")
-    spread = "mean ± std over seeds and batch members" if members > 1 else "one sample per setting"
+    spread = {0: "no run ended ok", 1: "one sample per setting"}.get(
+        members, "mean ± std over seeds and batch members"
+    )
     assert title[0] == f"{tmp_path.name}: {spread}"
     assert title[1 : 1 + len(lines)] == lines and len(title) >= 1 + len(lines)
     assert all(len(t) <= 120 for t in title[1:])

@@ -149,7 +149,9 @@ def end_line(metrics: dict, out_dir, elapsed: float | None = None, gps=None) -> 
             parts.append(f"{metrics['controller']} vs nominal: {vs}")
     wall = elapsed if elapsed is not None else sum(m.get("wall_time_s") or 0.0 for _, m in runs)
     where = f"; artifacts in {out_dir}" if out_dir is not None else ""
-    return f"done in {wall:.1f} s: " + " | ".join(parts) + where
+    stopped = any(m.get("status") == "interrupted" for _, m in runs)  # a signal: not done
+    head = f"interrupted after {wall:.1f} s" if stopped else f"done in {wall:.1f} s"
+    return f"{head}: " + " | ".join(parts) + where
 
 
 def _policy(target: str) -> str:

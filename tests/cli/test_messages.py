@@ -100,6 +100,7 @@ def test_the_end_line_says_where_the_budget_was_not_filled(gp, status, note):
     metrics["force_error_relative"] = 0.016
     line = end_line(metrics, None)
     assert "force error 1.6%" in line
+    assert line.startswith("interrupted after" if status == "interrupted" else "done in")
     assert (note in line) if note else "not filled" not in line
     assert ("not filled" in line) is (status == "ok" and note is not None)
 

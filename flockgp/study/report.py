@@ -35,7 +35,7 @@ import yaml
 from flockgp.artifacts import atomic_write
 from flockgp.errors import OneLineParser, ParameterError
 from flockgp.metrics import with_unit
-from flockgp.study.values import NOMINAL, shown, sort_key, variant_names
+from flockgp.study.values import shown, sort_key, variant_names
 
 __all__ = [
     "BUDGET_KEYS",
@@ -141,11 +141,6 @@ class Row:
     stats: dict[str, tuple[float, float, int]] = field(default_factory=dict)
     variants: dict[str, dict[str, tuple[float, float, int]]] = field(default_factory=dict)
 
-    @property
-    def nominal(self) -> dict[str, tuple[float, float, int]]:
-        """The nominal law's stats, where the runs ran it beside the main controller."""
-        return self.variants.get(NOMINAL, {})
-
 
 def _parse_override(text: str) -> tuple[str, str]:
     key, _, value = str(text).partition("=")
@@ -200,14 +195,14 @@ def _job(sweep: Path, job: Path, current: str | None) -> Job:
     metrics, bad = _read_json(job / "metrics.json")
     if metrics is not None:
         try:
-            failed = failed_variants(metrics)
+            failed_variants(metrics)  # a run's metrics: its variants' statuses readable
         except (AttributeError, KeyError, TypeError):
             return Job(name, ov, "corrupt", None, "metrics.json: not a run's metrics")
         for part in ("members", "compare"):
             if not isinstance(metrics.get(part, {}), dict):
                 return Job(name, ov, "corrupt", None, f"metrics.json: '{part}' is not an object")
-        if not failed or failed[0][1] is not metrics:  # the main controller ended ok: pooled
-            return Job(name, ov, "ok", metrics, None)  # (a variant that did not: listed)
+        if metrics.get("status", "ok") == "ok":  # the main controller: pooled (a variant
+            return Job(name, ov, "ok", metrics, None)  # that did not end ok: listed apart)
         why = metrics.get("error") or f"stopped at t={metrics.get('stopped_at')}"
         return Job(name, ov, str(metrics.get("status")), metrics, str(why))
     if bad:

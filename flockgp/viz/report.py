@@ -20,6 +20,7 @@ from matplotlib.ticker import NullLocator
 from flockgp.artifacts import atomic_write
 from flockgp.metrics import with_unit
 from flockgp.study.values import NOMINAL, number, shown, sort_key, variant_names
+from flockgp.viz.figures import VARIANT_STYLE
 
 __all__ = ["facets", "figure_layout", "save_report_figures"]
 
@@ -27,7 +28,7 @@ MAX_LINES = 8  # more groups of one key than this are drawn as points of one col
 MARKERS = "os^vDP"  # a second categorical key: one marker each (colour: the first key)
 #: the colour of a controller run beside the main one, drawn once for every group (the nominal
 #: law grey; the others as in a run's own figures)
-BESIDE_COLOR = {NOMINAL: "0.4", "known": "tab:green", "learning": "tab:blue"}
+BESIDE_COLOR = {**{name: color for name, (color, _) in VARIANT_STYLE.items()}, NOMINAL: "0.4"}
 LOG_SPAN = 10.0  # a positive axis spanning more than this factor is drawn in log scale
 
 

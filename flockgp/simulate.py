@@ -335,7 +335,7 @@ def simulate(
     done = steps if mon.stopped_at is None else int(round(mon.stopped_at / sim.dt))
     if mon.status == "diverged":  # keep what was recorded before the bound was crossed
         good = torch.isfinite(xs).flatten(1).all(1) & (xs.abs().flatten(1).amax(1) <= sim.max_state)
-        # the initial state is kept even where it is already beyond the bound
+        # the initial record is always kept (within the bound: check_initial_state)
         r = max(1, min(r, int(good.long().cumprod(0).sum())))
 
     def out(buf: Tensor) -> Tensor:  # (R, n, B, d) -> (R, B, n, d)

@@ -86,14 +86,23 @@ def declared_sweep(config, swept_keys) -> list[str] | None:
     Returns:
         The keys; None for another sweeper, or overrides that do not parse.
     """
+    overrides = _basic_sweep(config)
+    if overrides is None:
+        return None
+    try:
+        return list(swept_keys(overrides))
+    except Exception:  # noqa: BLE001 - a courtesy to the report; the sweeper reports errors
+        return None
+
+
+def _basic_sweep(config) -> list[str] | None:
+    """The overrides the basic sweeper of ``config`` expands (its params, then the command
+    line's); None for another sweeper."""
     sweeper = config.hydra.sweeper
     if not str(sweeper.get("_target_", "")).endswith("BasicSweeper"):
         return None
     params = [f"{k}={v}" for k, v in (sweeper.get("params") or {}).items()]
-    try:
-        return list(swept_keys(params + list(config.hydra.overrides.task)))
-    except Exception:  # noqa: BLE001 - a courtesy to the report; the sweeper reports errors
-        return None
+    return params + list(config.hydra.overrides.task)
 
 
 def expected_jobs(config, count_jobs) -> int | None:
@@ -108,13 +117,13 @@ def expected_jobs(config, count_jobs) -> int | None:
         The basic sweeper's count, ``n_trials`` (optuna) or ``optim.budget`` (nevergrad);
         None where it cannot be known.
     """
-    sweeper = config.hydra.sweeper
-    if str(sweeper.get("_target_", "")).endswith("BasicSweeper"):
-        params = [f"{k}={v}" for k, v in (sweeper.get("params") or {}).items()]
+    overrides = _basic_sweep(config)
+    if overrides is not None:
         try:
-            return int(count_jobs(params + list(config.hydra.overrides.task)))
+            return int(count_jobs(overrides))
         except Exception:  # noqa: BLE001 - a count is a courtesy; the sweeper reports errors
             return None
+    sweeper = config.hydra.sweeper
     n = sweeper.get("n_trials", (sweeper.get("optim") or {}).get("budget"))
     return int(n) if isinstance(n, int) else None
 

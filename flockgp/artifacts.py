@@ -327,7 +327,8 @@ def write_artifacts(
 
 
 def combined_metrics(runs: dict[str, VariantRun]) -> dict:
-    """The main run's metrics, with each other variant's (less ``gp``) under ``compare``.
+    """The main run's metrics, with each other variant's under ``compare`` (a learning
+    variant's GP report, ``gp``, too: a sweep's report pools it).
 
     Args:
         runs: {variant name: :class:`VariantRun`}, the main controller first.
@@ -338,9 +339,7 @@ def combined_metrics(runs: dict[str, VariantRun]) -> dict:
     names = list(runs)
     metrics = dict(runs[names[0]].metrics)
     if len(names) > 1:
-        metrics["compare"] = {
-            n: {k: v for k, v in runs[n].metrics.items() if k != "gp"} for n in names[1:]
-        }
+        metrics["compare"] = {n: dict(runs[n].metrics) for n in names[1:]}
     return metrics
 
 

@@ -769,8 +769,10 @@ def write(sweep_dir, keys=DEFAULT_KEYS, figures: bool = True) -> list[Path]:
     declared = declared_keys(sweep)
     varied = swept_keys(all_jobs, declared)
     policy = any(k == "gp/data" or k.startswith("gp.data.") for k in varied)
-    learns = any(isinstance((j.metrics or {}).get("gp"), dict) for j in all_jobs)
-    budget = BUDGET_KEYS if "gp.budget" in varied and learns else ()  # the main controller's
+    ran = [j.metrics or {} for j in all_jobs]
+    ran += [v for m in ran for v in m.get("compare", {}).values()]
+    learns = any(isinstance(m.get("gp"), dict) for m in ran)  # any controller of a job
+    budget = BUDGET_KEYS if "gp.budget" in varied and learns else ()
     keys = tuple(dict.fromkeys((*keys, *(POLICY_KEYS if policy else ()), *budget)))
     swept, rows = aggregate(all_jobs, keys, declared)
     md = markdown(sweep, all_jobs, swept, rows, keys, LABELS, expected_jobs(sweep))

@@ -394,9 +394,9 @@ def test_a_gp_report_that_is_no_finite_count_is_left_out_of_the_note(tmp_path, g
     assert "The budget was not filled" not in (tmp_path / "summary.md").read_text()
 
 
-def test_no_points_column_where_the_main_controller_does_not_learn(tmp_path):
-    """controller=nominal compare=[learning]: the report pools the main (nominal) runs,
-    which hold no GP report, so a budget sweep adds no empty column."""
+def test_no_points_column_where_no_controller_learns(tmp_path):
+    """controller=nominal compare=[]: no run holds a GP report, so a budget sweep adds no
+    empty column (a learning variant beside it adds its own: the test below)."""
     for i, budget in enumerate((10, 400)):
         m = run_metrics({"mean_velocity_drift": [1.0]})
         make_job(tmp_path, i, [f"gp.budget={budget}", "controller=nominal"], m)
@@ -564,3 +564,21 @@ def test_a_partial_sweep_keeps_the_keys_it_declared_swept(tmp_path, declared):
     assert same in md and "1 jobs of 3 expected" in md
     header = next(csv.reader((tmp_path / "summary.csv").open()))
     assert (header[0] == "gp.budget") is kept
+
+
+def test_a_learning_variant_beside_a_nominal_main_reports_its_gp(tmp_path):
+    """controller=nominal compare=[learning] over gp.budget: the learning variant's fit time
+    and data width (its ``gp`` under ``compare``) are pooled in its own columns."""
+    for i, (budget, width) in enumerate(((10, 10), (20, 20))):
+        learning = run_metrics({"mean_velocity_drift": [3.0 + i]}, fit_time=0.5 + i)
+        learning["gp"].update(m=width, budget=budget)
+        main = run_metrics({"mean_velocity_drift": [9.0]}, compare={"learning": learning})
+        main["controller"] = "nominal"
+        make_job(tmp_path, i, [f"gp.budget={budget}"], main)
+    report.write(tmp_path, figures=False)
+    rows = {r["gp.budget"]: r for r in csv.DictReader((tmp_path / "summary.csv").open())}
+    for i, budget in enumerate(("10", "20")):
+        assert float(rows[budget]["gp.m_learning_mean"]) == float(budget)
+        assert float(rows[budget]["gp.fit_time_s_learning_mean"]) == 0.5 + i
+        assert rows[budget]["gp.m_n"] == "0"  # the main controller does not learn
+    assert "| points m (learning) |" in (tmp_path / "summary.md").read_text()

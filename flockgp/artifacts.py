@@ -327,8 +327,9 @@ def write_artifacts(
 
 
 def combined_metrics(runs: dict[str, VariantRun]) -> dict:
-    """The main run's metrics, with each other variant's under ``compare`` (a learning
-    variant's GP report, ``gp``, too: a sweep's report pools it).
+    """The main run's metrics, with each other variant's under ``compare``.
+
+    A learning variant's GP report (``gp``) is kept there too: a sweep's report pools it.
 
     Args:
         runs: {variant name: :class:`VariantRun`}, the main controller first.

@@ -129,9 +129,9 @@ def end_line(metrics: dict, out_dir, elapsed: float | None = None, gps=None) -> 
         if m.get("force_error_relative") is not None and gp is not None:
             text += f", force error {_percent(100 * m['force_error_relative'])}%"
         gp, status = gp or {}, m.get("status", "ok")
-        short = gp.get("m") is not None and gp.get("budget") is not None
-        if status == "ok" and short and gp["m"] < gp["budget"]:  # a run cut short: its status
-            text += f", budget not filled ({gp['m']} of {gp['budget']} points)"
+        held, budget = gp.get("m"), gp.get("budget")
+        if status == "ok" and held is not None and budget is not None and held < budget:
+            text += f", budget not filled ({held} of {budget} points)"  # cut short: its status
         if status != "ok":  # the values are its last record's, not the horizon's
             at, stop = (m.get(k) for k in ("t_final", "stopped_at"))
             if isinstance(at, (int, float)):

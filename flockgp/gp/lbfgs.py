@@ -228,9 +228,13 @@ def batched_lbfgs(
         slope = (g * r).sum(1)
         fresh = (count == 0) | ~(slope < 0) | ~torch.isfinite(slope)
         pushed.masked_fill_(fresh & which, 0)
-        d = torch.where(fresh.unsqueeze(1), -g, r)
-        slope = torch.where(fresh, -(g * g).sum(1), slope)
-        t = torch.where(fresh, lr / g.norm(dim=1), torch.ones_like(f))
+        # the gradient step -g, or -g / max|g| where |g|^2 overflows (the trial point,
+        # x - lr g / |g|, and the Wolfe tests are the same; -g itself would give t = 0)
+        big = ~torch.isfinite((g * g).sum(1))
+        steep = torch.where(big.unsqueeze(1), -g / g.abs().amax(1, keepdim=True), -g)
+        d = torch.where(fresh.unsqueeze(1), steep, r)
+        slope = torch.where(fresh, (g * steep).sum(1), slope)
+        t = torch.where(fresh, lr / steep.norm(dim=1), torch.ones_like(f))
         return d, slope, t
 
     d, slope, t = direction(active)

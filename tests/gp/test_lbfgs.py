@@ -300,3 +300,23 @@ def test_first_trial_step_is_lbfgsb_unit_step(start, lr):
     np.testing.assert_allclose(ours[1], expected, rtol=1e-14, atol=0)
     if lr == 1.0:
         np.testing.assert_allclose(ours[1], scipy_points[1], rtol=1e-14, atol=0)
+
+
+@pytest.mark.parametrize("scale", [1e160, 1e300], ids=["square-overflows", "near-max"])
+def test_a_gradient_whose_square_overflows_still_takes_the_unit_step(scale):
+    """A gradient with finite entries but |g|^2 above the float64 range (the quadratic
+    scale (x - 2)^2 at x = 0, gradient -4 scale): the first trial is still x0 - lr g / |g|, a
+    step of length lr, and the problem reaches its minimum 2 (closed form); a step of
+    lr / |g|_2 = lr / inf = 0 would leave it at its start. The other problem, of ordinary
+    scale, takes the same iterates as alone."""
+
+    def loss_of(x):
+        return torch.stack((scale * (x[0, 0] - 2.0) ** 2, (x[1, 0] - 2.0) ** 2))
+
+    x = torch.nn.Parameter(torch.zeros(2, 1, dtype=DT))
+    batched_lbfgs([x], lambda: loss_of(x), (2,), 1.0, 50)
+    alone = torch.nn.Parameter(torch.zeros(1, 1, dtype=DT))
+    batched_lbfgs([alone], lambda: (alone[:, 0] - 2.0) ** 2, (1,), 1.0, 50)
+    assert math.isinf(float((torch.tensor(4.0 * scale, dtype=DT)) ** 2))
+    assert float(x[0, 0]) == pytest.approx(2.0, abs=1e-6)
+    assert float(x[1, 0]) == float(alone[0, 0])

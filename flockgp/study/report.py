@@ -35,7 +35,7 @@ import yaml
 from flockgp.artifacts import atomic_write
 from flockgp.errors import OneLineParser, ParameterError
 from flockgp.metrics import with_unit
-from flockgp.study.values import shown, sort_key, variant_names
+from flockgp.study.values import null_means, shown, sort_key, variant_names
 
 __all__ = [
     "BUDGET_KEYS",
@@ -134,12 +134,17 @@ class Row:
             controller).
         variants: {name: the same} of each controller the runs ran beside it (metrics.json's
             ``compare``), over the ok runs whose variant ended ok, in the order they ran.
+        nulls: {metric: count} of the null samples that ``stats`` leaves out (a member that
+            never settled: ``settling_time``).
+        variant_nulls: {name: the same} of each controller run beside the main one.
     """
 
     setting: dict[str, str]
     jobs: list[Job]
     stats: dict[str, tuple[float, float, int]] = field(default_factory=dict)
     variants: dict[str, dict[str, tuple[float, float, int]]] = field(default_factory=dict)
+    nulls: dict[str, int] = field(default_factory=dict)
+    variant_nulls: dict[str, dict[str, int]] = field(default_factory=dict)
 
 
 def _parse_override(text: str) -> tuple[str, str]:
@@ -346,6 +351,16 @@ def samples(metrics: dict, key: str) -> list[float]:
     return [v for v in out if math.isfinite(v)]
 
 
+def nulls(metrics: dict, key: str) -> int:
+    """How many of one run's samples of ``key`` are null (a member that never settled): its
+    batch members' where ``members`` has them, else the scalar's (0 where absent)."""
+    members = metrics.get("members")
+    values = members.get(key) if isinstance(members, dict) else None
+    if not isinstance(values, list):
+        values = [_lookup(metrics, key, _MISSING)]
+    return sum(v is None for v in values)
+
+
 def check_keys(all_jobs: list[Job], keys) -> None:
     """Refuse report keys that no job's metrics.json holds as a number.
 
@@ -433,6 +448,7 @@ def aggregate(all_jobs: list[Job], keys=DEFAULT_KEYS, declared=()) -> tuple[list
         ok = [j.metrics for j in row.jobs if j.status == "ok"]
         for key in keys:
             row.stats[key] = _stats([x for m in ok for x in samples(m, key)])
+            row.nulls[key] = sum(nulls(m, key) for m in ok)
         for name in dict.fromkeys(n for m in ok for n in m.get("compare", {})):
             runs = [m.get("compare", {}).get(name) for m in ok]
             runs = [v for v in runs if v and v.get("status", "ok") == "ok"]
@@ -440,6 +456,7 @@ def aggregate(all_jobs: list[Job], keys=DEFAULT_KEYS, declared=()) -> tuple[list
                 row.variants[name] = {
                     key: _stats([x for v in runs for x in samples(v, key)]) for key in keys
                 }
+                row.variant_nulls[name] = {key: sum(nulls(v, key) for v in runs) for key in keys}
     order = sorted(rows, key=lambda t: [sort_key(v) for v in t])
     return swept, [rows[t] for t in order]
 
@@ -462,12 +479,19 @@ def _fmt(x: float) -> str:
     return "" if x is None or not math.isfinite(x) else f"{x:.3g}"
 
 
-def _cell(stat: tuple[float, float, int] | None) -> str:
+def _cell(stat: tuple[float, float, int] | None, key: str = "", null: int = 0) -> str:
+    """mean ± std (n=count), and the null samples left out ("2 never settled")."""
+    said = f"{null} {null_means(key)}" if null else ""
     if stat is None or stat[2] == 0:
-        return ""
+        return said
     mean, std, n = stat
     spread = f" ± {_fmt(std)}" if math.isfinite(std) else ""
-    return f"{_fmt(mean)}{spread} (n={n})"
+    return f"{_fmt(mean)}{spread} (n={n}" + (f"; {said})" if said else ")")
+
+
+def _any_null(rows: list[Row]) -> bool:
+    counts = [n for r in rows for d in (r.nulls, *r.variant_nulls.values()) for n in d.values()]
+    return any(counts)
 
 
 def _md(text: str) -> str:
@@ -513,7 +537,12 @@ def markdown(sweep_dir, all_jobs, swept, rows, keys, labels: dict, expected=None
         "",
         "Each cell: mean ± sample std over the seeds"
         + (f" (seed={','.join(seeds)})" if seeds else "")
-        + " and batch members of the runs that ended ok (n samples).",
+        + " and batch members of the runs that ended ok (n samples)"
+        + (
+            "; null samples (a member that never settled) are counted apart."
+            if _any_null(rows)
+            else "."
+        ),
         "",
     ]
     beside = [
@@ -536,8 +565,11 @@ def markdown(sweep_dir, all_jobs, swept, rows, keys, labels: dict, expected=None
     for r in rows:
         ok = sum(j.status == "ok" for j in r.jobs)
         cells = [display[k][v] for k, v in r.setting.items()] + [f"{len(r.jobs)} ({ok})"]
-        cells += [_cell(r.stats.get(k)) for k in keys]
-        cells += [_cell(r.variants.get(v, {}).get(k)) for v, k in beside]
+        cells += [_cell(r.stats.get(k), k, r.nulls.get(k, 0)) for k in keys]
+        cells += [
+            _cell(r.variants.get(v, {}).get(k), k, r.variant_nulls.get(v, {}).get(k, 0))
+            for v, k in beside
+        ]
         lines.append("| " + " | ".join(map(_md, cells)) + " |")
     notes = unfilled(rows)
     if notes:

@@ -6,10 +6,24 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["NOMINAL", "number", "short", "shown", "sort_key", "variant_names"]
+__all__ = ["NOMINAL", "null_means", "number", "short", "shown", "sort_key", "variant_names"]
 
 #: the nominal law's controller preset (``compare=[nominal]``)
 NOMINAL = "nominal"
+#: what a null sample of a metric in metrics.json means, where it means one thing
+NULL_MEANS = {"settling_time": "never settled"}
+
+
+def null_means(key: str) -> str:
+    """What a null sample of the metric ``key`` means, for the tables and figures.
+
+    Args:
+        key: a metrics.json key.
+
+    Returns:
+        "never settled" for ``settling_time``; "no value" for any other.
+    """
+    return NULL_MEANS.get(key, "no value")
 
 
 def number(value: str) -> float | None:

@@ -130,14 +130,34 @@ def test_a_job_adds_its_members_or_its_scalar(tmp_path, batch):
     assert std == pytest.approx(np.std(samples, ddof=1))
 
 
-def test_null_members_are_left_out(tmp_path):
-    """A member that never settled has settling_time null: the mean is over the others."""
-    m = run_metrics({"settling_time": [1.0, 3.0, 2.0]})
-    m["members"]["settling_time"][1] = None
+@pytest.mark.parametrize(
+    "values,cell",
+    [
+        ([1.0, None, 2.0], "1.5 ± 0.707 (n=2; 1 never settled)"),
+        ([None, None], "2 never settled"),
+        ([4.0], "4 (n=1)"),
+    ],
+    ids=["some", "none", "all"],
+)
+def test_null_members_are_left_out_and_counted(tmp_path, values, cell):
+    """A member that never settled has settling_time null: the mean is over the others, and
+    the table says how many it left out (a cell is never blank for want of a settled run)."""
+    m = run_metrics({"settling_time": [1.0] * len(values)})
+    m["members"]["settling_time"] = list(values)
     make_job(tmp_path, 0, ["a=1"], m)
-    _, rows = report.aggregate(report.jobs(tmp_path), ["settling_time", "absent_key"])
-    assert rows[0].stats["settling_time"][::2] == (1.5, 2)
+    make_job(tmp_path, 1, ["a=2"], run_metrics({"settling_time": [1.0]}))
+    keys = ["settling_time", "absent_key"]
+    _, rows = report.aggregate(report.jobs(tmp_path), keys)
+    settled = [v for v in values if v is not None]
+    assert rows[0].stats["settling_time"][::2] == (
+        (pytest.approx(np.mean(settled)), len(settled))
+        if settled
+        else (pytest.approx(np.nan, nan_ok=True), 0)
+    )
+    assert rows[0].nulls == {"settling_time": values.count(None), "absent_key": 0}
     assert rows[0].stats["absent_key"][2] == 0
+    md = report.markdown(tmp_path, report.jobs(tmp_path), ["a"], rows, keys, {})
+    assert f"| 1 | 1 (1) | {cell} |  |" in md
 
 
 def test_a_sweep_with_no_finished_job_still_reports(tmp_path):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import textwrap
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,7 @@ from matplotlib.ticker import NullLocator
 
 from flockgp.artifacts import atomic_write
 from flockgp.metrics import with_unit
-from flockgp.study.values import NOMINAL, number, shown, sort_key, variant_names
+from flockgp.study.values import NOMINAL, null_means, number, shown, sort_key, variant_names
 from flockgp.viz.figures import VARIANT_STYLE
 
 __all__ = ["facets", "figure_layout", "save_report_figures"]
@@ -209,6 +210,9 @@ def _draw(
         drawn.append(h)
     if not drawn:
         ax.text(0.5, 0.5, "no samples", ha="center", va="center", transform=ax.transAxes)
+    else:
+        filled = {p for s in series for p in s[2].tolist()}
+        _mark_empty(ax, rows, key, x_key, numeric, categories, filled)
     if numeric and _log([number(c) for c in categories]):
         ax.set_xscale("log")
     ticks = [_shown(rows, x_key)[c] for c in categories] if x_key else categories
@@ -225,6 +229,24 @@ def _draw(
     ax.set_ylabel(with_unit(label, key), fontsize=8)
     ax.grid(True, alpha=0.3, which="both")
     return drawn
+
+
+def _mark_empty(ax, rows, key: str, x_key, numeric: bool, categories, filled: set) -> None:
+    """At each x where no line has a point (of a panel with some), what became of its jobs
+    ("2 diverged"), written up from the axis, so that a setting whose every run diverged is
+    not a blank tick."""
+    if not x_key:
+        return
+    spot = ax.get_xaxis_transform()  # x in data, y in axes coordinates
+    for i, c in enumerate(categories):
+        pos = number(c) if numeric else float(i)
+        if pos in filled:
+            continue
+        ended = Counter(j.status for r in rows if r.setting[x_key] == c for j in r.jobs)
+        said = {"ok": f"ok, {null_means(key)}"}  # an ok run may lack it (never settled)
+        text = ", ".join(f"{n} {said.get(st, st)}" for st, n in sorted(ended.items()))
+        ax.text(pos, 0.03, text or "no job", transform=spot, rotation=90, ha="center",
+                va="bottom", fontsize=7, color="0.35")  # fmt: skip
 
 
 def _styles(rows, by: list[str], names: list[str], colors, collapsed: bool) -> dict:

@@ -244,3 +244,32 @@ def test_each_controller_run_beside_is_a_line_of_its_own_drawn_once_where_groups
     if agree:
         assert lines["known"].get_color() == "tab:green"
         np.testing.assert_array_equal(lines["known"].get_ydata(), [20.0, 50.0, 100.0])
+
+
+@pytest.mark.parametrize("numeric", [True, False], ids=["budget", "kernel"])
+def test_a_setting_without_a_point_says_what_became_of_its_jobs(tmp_path, numeric):
+    """Where every job of a setting diverged (or ended ok without the metric), its x tick is
+    not left blank: the axis says "2 diverged", "1 crashed, 1 ok, no value"; settings
+    with a point say nothing."""
+    values = ("10", "25", "50") if numeric else ("matern", "rbf", "rq")
+    key = "gp.budget" if numeric else "kernel"
+    n = 0
+    for i, v in enumerate(values):
+        for seed in (0, 1):
+            over = [f"{key}={v}", f"seed={seed}"]
+            if i == 1:
+                make_job(tmp_path, n, over, run_metrics({"mean_velocity_drift": [1.0]}, "diverged"))
+            elif i == 2 and seed == 0:
+                make_job(tmp_path, n, over, error={"type": "X", "message": "x"})
+            elif i == 2:
+                make_job(tmp_path, n, over, run_metrics({"final_error_norm": [1.0]}))
+            else:
+                make_job(tmp_path, n, over, run_metrics({"mean_velocity_drift": [3.0 + seed]}))
+            n += 1
+    swept, rows = report.aggregate(report.jobs(tmp_path), ["mean_velocity_drift"])
+    layout = report_figures.figure_layout(swept, rows)
+    ax = Figure().add_subplot()
+    report_figures._draw(ax, "mean_velocity_drift", "drift", rows, layout, ["C0"])
+    notes = {float(t.get_position()[0]): t.get_text() for t in ax.texts}
+    at = [float(v) for v in values] if numeric else [0.0, 1.0, 2.0]
+    assert notes == {at[1]: "2 diverged", at[2]: "1 crashed, 1 ok, no value"}

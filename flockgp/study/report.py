@@ -652,30 +652,40 @@ def unfilled(rows: list[Row]) -> list[str]:
     A run takes at most its horizon's samples (``sim.T / gp.schedule.sample_every``), the
     ``window`` policy none after ``acquire_until`` and the ``variance`` policy only those it is
     unsure of, so a budget beyond them is never reached, and settings that differ only in
-    such budgets hold the same data: their rows are the same runs. The main controller's
-    data only (``gp`` of metrics.json), as the report pools the main controller.
+    such budgets hold the same data: their rows are the same runs. The data of the main
+    controller (``gp`` of metrics.json) and of each learning controller run beside it (the
+    ``gp`` of its ``compare`` entry, that ended ok), each named.
 
     Args:
         rows: the report's rows (:func:`aggregate`).
 
     Returns:
-        list: a note per such setting (of the jobs that ended ok and learned), naming its
-        swept keys (their values as the table shows them), the widest data set of its short
-        jobs, their budget and their count.
+        list: a note per such setting and controller (of the jobs that ended ok and learned),
+        naming its swept keys (their values as the table shows them), the widest data set of
+        its short jobs, their budget and their count, and "(name)" for a controller run beside
+        the main one.
     """
     display = {k: shown(r.setting[k] for r in rows) for k in (rows[0].setting if rows else ())}
     out = []
     for r in rows:
-        gps = [j.metrics.get("gp") for j in r.jobs if j.status == "ok"]
-        gps = [g for g in gps if isinstance(g, dict) and _finite(g.get("m"))]
-        short = [g for g in gps if _finite(g.get("budget")) and g["m"] < g["budget"]]
-        if short:
-            where = ", ".join(f"{k}={display[k][v]}" for k, v in r.setting.items())
-            budgets = sorted({int(g["budget"]) for g in short})
-            most = max(int(g["m"]) for g in short)
-            of = "/".join(map(str, budgets))
-            where = where or "every job"
-            out.append(f"{where}: at most {most} points of {of} ({len(short)} of {len(gps)} jobs)")
+        ok = [j.metrics for j in r.jobs if j.status == "ok"]
+        runs = {None: ok}
+        for name in dict.fromkeys(n for m in ok for n in m.get("compare", {})):
+            beside = (m.get("compare", {}).get(name) for m in ok)
+            runs[name] = [v for v in beside if v and v.get("status", "ok") == "ok"]
+        for name, metrics in runs.items():
+            gps = [g for g in (m.get("gp") for m in metrics) if isinstance(g, dict)]
+            gps = [g for g in gps if _finite(g.get("m"))]
+            short = [g for g in gps if _finite(g.get("budget")) and g["m"] < g["budget"]]
+            if short:
+                where = ", ".join(f"{k}={display[k][v]}" for k, v in r.setting.items())
+                budgets = sorted({int(g["budget"]) for g in short})
+                most = max(int(g["m"]) for g in short)
+                of = "/".join(map(str, budgets))
+                where = (where or "every job") + (f" ({name})" if name else "")
+                out.append(
+                    f"{where}: at most {most} points of {of} ({len(short)} of {len(gps)} jobs)"
+                )
     return out
 
 

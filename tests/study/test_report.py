@@ -586,10 +586,12 @@ def test_a_partial_sweep_keeps_the_keys_it_declared_swept(tmp_path, declared):
     assert (header[0] == "gp.budget") is kept
 
 
-def test_a_learning_variant_beside_a_nominal_main_reports_its_gp(tmp_path):
+@pytest.mark.parametrize("short", [False, True], ids=["filled", "unfilled"])
+def test_a_learning_variant_beside_a_nominal_main_reports_its_gp(tmp_path, short):
     """controller=nominal compare=[learning] over gp.budget: the learning variant's fit time
-    and data width (its ``gp`` under ``compare``) are pooled in its own columns."""
-    for i, (budget, width) in enumerate(((10, 10), (20, 20))):
+    and data width (its ``gp`` under ``compare``) are pooled in its own columns, and a budget
+    it did not fill is named in the note, with the variant's name."""
+    for i, (budget, width) in enumerate(((10, 10), (20, 15 if short else 20))):
         learning = run_metrics({"mean_velocity_drift": [3.0 + i]}, fit_time=0.5 + i)
         learning["gp"].update(m=width, budget=budget)
         main = run_metrics({"mean_velocity_drift": [9.0]}, compare={"learning": learning})
@@ -597,8 +599,11 @@ def test_a_learning_variant_beside_a_nominal_main_reports_its_gp(tmp_path):
         make_job(tmp_path, i, [f"gp.budget={budget}"], main)
     report.write(tmp_path, figures=False)
     rows = {r["gp.budget"]: r for r in csv.DictReader((tmp_path / "summary.csv").open())}
-    for i, budget in enumerate(("10", "20")):
-        assert float(rows[budget]["gp.m_learning_mean"]) == float(budget)
+    for i, (budget, width) in enumerate((("10", 10), ("20", 15 if short else 20))):
+        assert float(rows[budget]["gp.m_learning_mean"]) == width
         assert float(rows[budget]["gp.fit_time_s_learning_mean"]) == 0.5 + i
         assert rows[budget]["gp.m_n"] == "0"  # the main controller does not learn
-    assert "| points m (learning) |" in (tmp_path / "summary.md").read_text()
+    md = (tmp_path / "summary.md").read_text()
+    assert "| points m (learning) |" in md
+    note = "gp.budget=20 (learning): at most 15 points of 20 (1 of 1 jobs)"
+    assert (note in md) is short and ("The budget was not filled" in md) is short

@@ -55,7 +55,7 @@ from flockgp.artifacts import (
 )
 from flockgp.bound import report as bound_report
 from flockgp.cli import callbacks, configs
-from flockgp.cli.help import GROUPS
+from flockgp.cli.help import GROUPS, reference
 from flockgp.cli.messages import end_line, label, run_tag, start_line
 from flockgp.disturbances import Disturbance
 from flockgp.errors import (
@@ -735,6 +735,14 @@ def _in_composition(exc: BaseException) -> bool:
     return False
 
 
+def _null_default(key: str) -> str | None:
+    """What a key whose packaged default is null stands for (its yaml comment: ``gp.fit.lr``,
+    "adam: the step size (null: 0.05); ..."), or None where no option holds it as null."""
+    _, groups = reference()
+    found = [k for g in groups for k in g.keys if k.path == key and k.value == "null"]
+    return (found[0].comment or "no comment") if found else None
+
+
 def composition_error(exc: BaseException, overrides=()) -> tuple[str, int]:
     """What a failed composition says, and the exit code: Hydra's own message for an unknown
     option of a group (it lists the options; exit 1), else one line ``<key>=<value>: <why>``
@@ -755,6 +763,12 @@ def composition_error(exc: BaseException, overrides=()) -> tuple[str, int]:
     deleted = re.fullmatch(r"Could not delete from config\. '(.+)' does not exist\.", head)
     if deleted is not None:  # Hydra reads a null as absent: `~gp.fit.lr` (null by default)
         key = deleted.group(1)
+        null = _null_default(key)
+        if null is not None:
+            return (
+                f"~{key}: Hydra deletes only a key that holds a value, and {key} is null by "
+                f"default ({null}): leave it out, or set {key}=<value>"
+            ), 2
         return (
             f"~{key}: Hydra deletes only a key that holds a value, and {key} is null or not in "
             f"the config: leave it out, or set {key}=<value>"

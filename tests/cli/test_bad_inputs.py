@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from _helpers import refusal
+from _helpers import CONF, refusal
 from _tiers import quick_sample
 from hydra.errors import HydraException
 from hypothesis import HealthCheck, given, settings
@@ -252,9 +252,22 @@ def test_bad_input_is_refused_naming_its_key(overrides, key):
 @pytest.mark.parametrize("key", ["gp.fit.lr", "gp.fit.nope", "sim.nope"])
 def test_deleting_a_null_or_absent_key_says_which_it_may_be(key):
     """``~gp.fit.lr``: the key is null by default, which Hydra reads as absent ("'gp.fit.lr'
-    does not exist", untrue); the line says that it is null or absent, and what to do."""
+    does not exist", untrue); the line says that it is null, what its null stands for (the
+    defaults, from conf/gp/exact.yaml's comment), and what to do; a key in no config, that it
+    is null or absent."""
     got = refusal([f"~{key}"])
     assert got.stage == "compose" and got.code == 2 and got.lines == 1, got
+    if key == "gp.fit.lr":
+        comment = next(
+            line.split("#", 1)[1].strip()
+            for line in (CONF / "gp" / "exact.yaml").read_text().splitlines()
+            if line.strip().startswith("lr:")
+        )
+        assert "(null: 0.05)" in comment and "(null: 1, L-BFGS-B's)" in got.line
+        assert got.line.startswith(f"~{key}: Hydra deletes only a key that holds a value, and "
+                                   f"{key} is null by default ({comment}")  # fmt: skip
+        assert got.line.endswith(f"leave it out, or set {key}=<value>")
+        return
     assert got.line == (
         f"~{key}: Hydra deletes only a key that holds a value, and {key} is null or not in the "
         f"config: leave it out, or set {key}=<value>"
@@ -268,8 +281,6 @@ GROUP_OPTIONS = [("kernel=foo", "kernel"), ("gp/model=vfe", "gp/model"), ("gp=ex
 
 @pytest.mark.parametrize("override,group", GROUP_OPTIONS)
 def test_an_unknown_group_option_lists_the_options(override, group):
-    from _helpers import CONF
-
     got = refusal([override])
     assert got.stage == "compose" and got.code == 1, got
     with pytest.raises(HydraException) as info:

@@ -489,9 +489,17 @@ def _cell(stat: tuple[float, float, int] | None, key: str = "", null: int = 0) -
     return f"{_fmt(mean)}{spread} (n={n}" + (f"; {said})" if said else ")")
 
 
-def _any_null(rows: list[Row]) -> bool:
-    counts = [n for r in rows for d in (r.nulls, *r.variant_nulls.values()) for n in d.values()]
-    return any(counts)
+def _nulled(rows: list[Row], keys) -> list[str]:
+    """The keys of which some row holds a null sample, of any controller."""
+    counts = [(r.nulls, *r.variant_nulls.values()) for r in rows]
+    return [k for k in keys if any(d.get(k) for c in counts for d in c)]
+
+
+def _null_note(rows: list[Row], keys) -> str:
+    """What the null samples of the table's keys mean ("; null samples, counted apart:
+    settling_time never settled"), or "" where there are none."""
+    said = [f"{k} {null_means(k)}" for k in _nulled(rows, keys)]
+    return f"; null samples, counted apart: {', '.join(said)}" if said else ""
 
 
 def _md(text: str) -> str:
@@ -538,16 +546,14 @@ def markdown(sweep_dir, all_jobs, swept, rows, keys, labels: dict, expected=None
         "Each cell: mean ± sample std over the seeds"
         + (f" (seed={','.join(seeds)})" if seeds else "")
         + " and batch members of the runs that ended ok (n samples)"
-        + (
-            "; null samples (a member that never settled) are counted apart."
-            if _any_null(rows)
-            else "."
-        ),
+        + _null_note(rows, keys)
+        + ".",
         "",
     ]
     beside = [
         (v, k) for v in variant_names(rows) for k in keys
-        if any(r.variants.get(v, {}).get(k, NONE)[2] for r in rows)
+        if any(r.variants.get(v, {}).get(k, NONE)[2] or r.variant_nulls.get(v, {}).get(k)
+               for r in rows)
     ]  # fmt: skip
     if beside:
         mains = ", ".join(main_controllers(rows)) or "none ended ok"
@@ -699,7 +705,9 @@ def table_csv(swept, rows, keys) -> str:
     """summary.csv: the setting, job counts, and mean, std, n per metric and controller.
 
     The main controller's columns are ``<key>_mean``, ``<key>_std``, ``<key>_n``; those of a
-    controller run beside it ``<key>_<name>_mean`` and so on.
+    controller run beside it ``<key>_<name>_mean`` and so on. A key of which some sample is
+    null (a member that never settled) adds the count of null samples, ``<key>_null`` and
+    ``<key>_<name>_null``.
 
     Args:
         swept: the swept keys.
@@ -710,20 +718,24 @@ def table_csv(swept, rows, keys) -> str:
         The CSV text, numbers at full precision (empty where not finite).
     """
     variants = variant_names(rows)
+    nulled = set(_nulled(rows, keys))
     header = [*swept, "jobs", "jobs_ok"]
     for k in keys:
-        header += [f"{k}_mean", f"{k}_std", f"{k}_n"]
-        for v in variants:
-            header += [f"{k}_{v}_mean", f"{k}_{v}_std", f"{k}_{v}_n"]
+        for name in ("", *variants):
+            cols = ("mean", "std", "n", "null") if k in nulled else ("mean", "std", "n")
+            header += [f"{k}_{name}_{c}" if name else f"{k}_{c}" for c in cols]
     buf = io.StringIO()
     out = csv.writer(buf, lineterminator="\n")
     out.writerow(header)
     for r in rows:
         line = [*r.setting.values(), len(r.jobs), sum(j.status == "ok" for j in r.jobs)]
         for k in keys:
-            for stat in [r.stats[k]] + [r.variants.get(v, {}).get(k, NONE) for v in variants]:
+            for v in (None, *variants):
+                stat = r.stats[k] if v is None else r.variants.get(v, {}).get(k, NONE)
                 line += ["" if not math.isfinite(x) else repr(x) for x in stat[:2]]
                 line.append(stat[2])
+                if k in nulled:
+                    line.append((r.nulls if v is None else r.variant_nulls.get(v, {})).get(k, 0))
         out.writerow(line)
     return buf.getvalue()
 

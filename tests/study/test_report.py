@@ -4,6 +4,7 @@ error.json), against numpy's mean and sample std of the values written."""
 from __future__ import annotations
 
 import csv
+import io
 import json
 
 import numpy as np
@@ -158,6 +159,32 @@ def test_null_members_are_left_out_and_counted(tmp_path, values, cell):
     assert rows[0].stats["absent_key"][2] == 0
     md = report.markdown(tmp_path, report.jobs(tmp_path), ["a"], rows, keys, {})
     assert f"| 1 | 1 (1) | {cell} |  |" in md
+    nulls = values.count(None)
+    note = "; null samples, counted apart: settling_time never settled."
+    assert (note in md) is bool(nulls)
+    table = list(csv.DictReader(io.StringIO(report.table_csv(["a"], rows, keys))))
+    assert ("settling_time_null" in table[0]) is bool(nulls)
+    assert "absent_key_null" not in table[0]
+    if nulls:
+        assert [r["settling_time_null"] for r in table] == [str(nulls), "0"]
+        assert table[0]["settling_time_n"] == str(len(settled))
+
+
+def test_a_controller_beside_that_never_settled_keeps_its_column(tmp_path):
+    """controller=nominal compare=[learning] where the learning law's members never settle:
+    its settling_time column stays, saying so, in summary.md and summary.csv."""
+    for i in range(2):
+        learning = run_metrics({"settling_time": [1.0, 1.0]})
+        learning["members"]["settling_time"] = [None, None]
+        main = run_metrics({"settling_time": [2.0 + i, 3.0]}, compare={"learning": learning})
+        make_job(tmp_path, i, [f"gp.budget={5 * (i + 1)}"], main)
+    report.write(tmp_path, ["settling_time"], figures=False)
+    md = (tmp_path / "summary.md").read_text()
+    assert "| gp.budget | jobs (ok) | settling_time [s] | settling_time [s] (learning) |" in md
+    assert "| 5 | 1 (1) | 2.5 ± 0.707 (n=2) | 2 never settled |" in md
+    table = list(csv.DictReader((tmp_path / "summary.csv").open()))
+    assert [r["settling_time_learning_null"] for r in table] == ["2", "2"]
+    assert [r["settling_time_null"] for r in table] == ["0", "0"]
 
 
 def test_a_sweep_with_no_finished_job_still_reports(tmp_path):

@@ -208,11 +208,10 @@ def _draw(
                 label=tag,
             )
         drawn.append(h)
-    if not drawn:
-        ax.text(0.5, 0.5, "no samples", ha="center", va="center", transform=ax.transAxes)
-    else:
-        filled = {p for s in series for p in s[2].tolist()}
-        _mark_empty(ax, rows, key, x_key, numeric, categories, filled)
+    if not drawn:  # what became of the jobs, once for all of them
+        ended = _outcomes([j for r in rows for j in r.jobs], key)
+        text = f"no samples\n({ended})" if ended else "no samples"
+        ax.text(0.5, 0.5, text, ha="center", va="center", transform=ax.transAxes)
     if numeric and _log([number(c) for c in categories]):
         ax.set_xscale("log")
     ticks = [_shown(rows, x_key)[c] for c in categories] if x_key else categories
@@ -224,6 +223,11 @@ def _draw(
         ax.set_xlim(-0.5, len(categories) - 0.5)
     if logy:
         ax.set_yscale("log")
+    if drawn:  # after the scales: the limits it widens are those of the axis as drawn
+        filled = {p for s in series for p in s[2].tolist()}
+        _mark_empty(ax, rows, key, x_key, numeric, categories, filled)
+    elif numeric and x_key:  # no point to set the view: the swept values do
+        _cover(ax, [number(c) for c in categories], keep=False)
     ax.set_title(label + panel, fontsize=10)
     ax.set_xlabel(x_key or "all jobs")
     ax.set_ylabel(with_unit(label, key), fontsize=8)
@@ -231,22 +235,45 @@ def _draw(
     return drawn
 
 
+def _outcomes(jobs, key: str) -> str:
+    """What became of the jobs, "2 diverged, 1 ok, never settled" (an ok run that lacks the
+    metric: a null or absent value)."""
+    said = {"ok": f"ok, {null_means(key)}"}
+    ended = Counter(j.status for j in jobs)
+    return ", ".join(f"{n} {said.get(st, st)}" for st, n in sorted(ended.items()))
+
+
 def _mark_empty(ax, rows, key: str, x_key, numeric: bool, categories, filled: set) -> None:
     """At each x where no line has a point (of a panel with some), what became of its jobs
     ("2 diverged"), written up from the axis, so that a setting whose every run diverged is
-    not a blank tick."""
+    not a blank tick; a numeric axis is widened to hold every such x inside it."""
     if not x_key:
         return
     spot = ax.get_xaxis_transform()  # x in data, y in axes coordinates
+    empty = []
     for i, c in enumerate(categories):
         pos = number(c) if numeric else float(i)
         if pos in filled:
             continue
-        ended = Counter(j.status for r in rows if r.setting[x_key] == c for j in r.jobs)
-        said = {"ok": f"ok, {null_means(key)}"}  # an ok run may lack it (never settled)
-        text = ", ".join(f"{n} {said.get(st, st)}" for st, n in sorted(ended.items()))
-        ax.text(pos, 0.03, text or "no job", transform=spot, rotation=90, ha="center",
+        empty.append(pos)
+        ended = _outcomes([j for r in rows if r.setting[x_key] == c for j in r.jobs], key)
+        ax.text(pos, 0.03, ended or "no job", transform=spot, rotation=90, ha="center",
                 va="bottom", fontsize=7, color="0.35")  # fmt: skip
+    if numeric and empty:  # the points alone set the limits: an x without one may lie outside
+        _cover(ax, [number(c) for c in categories])
+
+
+def _cover(ax, xs: list[float], keep: bool = True) -> None:
+    """Widen the x view to hold every x with a margin of 5% of their span (log: of the
+    decades); ``keep``: never narrower than the view already is."""
+    lo, hi = ax.get_xlim() if keep else (math.inf, -math.inf)
+    a, b = min(xs), max(xs)
+    if ax.get_xscale() == "log":
+        f = (b / a) ** 0.05 if b > a else 2.0
+        ax.set_xlim(min(lo, a / f), max(hi, b * f))
+    else:
+        pad = 0.05 * (b - a) if b > a else max(0.05 * abs(a), 0.5)
+        ax.set_xlim(min(lo, a - pad), max(hi, b + pad))
 
 
 def _styles(rows, by: list[str], names: list[str], colors, collapsed: bool) -> dict:

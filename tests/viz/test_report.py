@@ -273,3 +273,40 @@ def test_a_setting_without_a_point_says_what_became_of_its_jobs(tmp_path, numeri
     notes = {float(t.get_position()[0]): t.get_text() for t in ax.texts}
     at = [float(v) for v in values] if numeric else [0.0, 1.0, 2.0]
     assert notes == {at[1]: "2 diverged", at[2]: "1 crashed, 1 ok, no value"}
+    lo, hi = ax.get_xlim()  # every note inside the axes, the last x's too (no point there)
+    assert lo < min(at) and max(at) < hi
+
+
+@pytest.mark.parametrize("count", [4, 14], ids=["ticks", "many"])
+def test_an_x_without_a_point_at_either_end_is_inside_the_axes(tmp_path, count):
+    """sim.T swept over ``count`` values, the first and the last without a point (one
+    crashed, one diverged): the view widens to hold both notes, with the x axis' ticks set
+    (at most 12 values) or not, on a log axis (a linear one: the test above)."""
+    values = [4**i for i in range(count)]
+    for i, v in enumerate(values):
+        if i == 0:
+            make_job(tmp_path, i, [f"sim.T={v}"], error={"type": "X", "message": "x"})
+        elif i == count - 1:
+            make_job(tmp_path, i, [f"sim.T={v}"], run_metrics({"drift": [1.0]}, "diverged"))
+        else:
+            make_job(tmp_path, i, [f"sim.T={v}"], run_metrics({"drift": [float(i)]}))
+    swept, rows = report.aggregate(report.jobs(tmp_path), ["drift"])
+    ax = Figure().add_subplot()
+    report_figures._draw(ax, "drift", "drift", rows, report_figures.figure_layout(swept, rows),
+                         ["C0"])  # fmt: skip
+    assert ax.get_xscale() == "log"
+    lo, hi = ax.get_xlim()
+    assert lo < values[0] and values[-1] < hi
+    assert sorted(t.get_text() for t in ax.texts) == ["1 crashed", "1 diverged"]
+
+
+def test_a_panel_without_any_point_says_what_became_of_all_its_jobs(tmp_path):
+    """Every job diverged or never settled: the panel says "no samples" and the outcomes,
+    once."""
+    make_job(tmp_path, 0, ["sim.T=1"], run_metrics({"drift": [1.0]}, "diverged"))
+    make_job(tmp_path, 1, ["sim.T=2"], run_metrics({"drift": [1.0]}))
+    swept, rows = report.aggregate(report.jobs(tmp_path), ["settling_time"])
+    ax = Figure().add_subplot()
+    layout = report_figures.figure_layout(swept, rows)
+    assert report_figures._draw(ax, "settling_time", "settling", rows, layout, ["C0"]) == []
+    assert [t.get_text() for t in ax.texts] == ["no samples\n(1 diverged, 1 ok, never settled)"]

@@ -55,7 +55,7 @@ from flockgp.artifacts import (
 )
 from flockgp.bound import report as bound_report
 from flockgp.cli import callbacks, configs
-from flockgp.cli.help import GROUPS, reference
+from flockgp.cli.help import GROUPS, key_comments
 from flockgp.cli.messages import end_line, label, run_tag, start_line
 from flockgp.disturbances import Disturbance
 from flockgp.errors import (
@@ -735,12 +735,51 @@ def _in_composition(exc: BaseException) -> bool:
     return False
 
 
-def _null_default(key: str) -> str | None:
-    """What a key whose packaged default is null stands for (its yaml comment: ``gp.fit.lr``,
-    "adam: the step size (null: 0.05); ..."), or None where no option holds it as null."""
-    _, groups = reference()
-    found = [k for g in groups for k in g.keys if k.path == key and k.value == "null"]
-    return (found[0].comment or "no comment") if found else None
+def _null_default(key: str, overrides) -> str | None:
+    """Whether ``key`` is null in the config the other overrides compose, and what its null
+    stands for: None where it is not there (or they do not compose), else the comment on it
+    in the yaml of its group's chosen option, or of an option of the group that the chosen
+    one's defaults extend (``gp.fit.lr`` in gp/exact.yaml, which gp/sgpr.yaml extends: "adam:
+    the step size (null: 0.05); ..."), "" where none has one."""
+    from hydra import compose as _compose
+    from hydra import initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+
+    deletion = f"~{key}"
+    rest = [str(o) for o in overrides if str(o).split("=", 1)[0] != deletion]
+    compose_rest = partial(_compose, config_name="config", overrides=rest, return_hydra_config=True)
+    try:
+        if GlobalHydra.instance().is_initialized():
+            cfg = compose_rest()
+        else:
+            with initialize_config_module(config_module="flockgp.conf", version_base="1.3"):
+                cfg = compose_rest()
+    except Exception:  # noqa: BLE001 - a second composition error: say what the first says
+        return None
+    absent = object()
+    if OmegaConf.select(cfg, key, default=absent, throw_on_missing=False) is not None:
+        return None
+    choices = cfg.hydra.runtime.choices
+    group = max((g for g in GROUPS if key.startswith(g.replace("/", ".") + ".")), key=len,
+                default=None)  # fmt: skip
+    conf = files("flockgp.conf")
+    if group is None:
+        return key_comments((conf / "config.yaml").read_text()).get(key, "")
+    rel, todo, seen = key[len(group) + 1 :], [choices.get(group)], set()
+    while todo:  # the chosen option, then the options of its group that its defaults extend
+        name = todo.pop(0)
+        if not name or name in seen:
+            continue
+        seen.add(name)
+        try:
+            text = (conf / group / f"{name}.yaml").read_text()
+        except OSError:
+            continue
+        comment = key_comments(text).get(rel)
+        if comment:
+            return comment
+        todo += re.findall(r"^\s*- (\w+)\s*(?:#.*)?$", text, flags=re.M)
+    return ""
 
 
 def composition_error(exc: BaseException, overrides=()) -> tuple[str, int]:
@@ -763,11 +802,12 @@ def composition_error(exc: BaseException, overrides=()) -> tuple[str, int]:
     deleted = re.fullmatch(r"Could not delete from config\. '(.+)' does not exist\.", head)
     if deleted is not None:  # Hydra reads a null as absent: `~gp.fit.lr` (null by default)
         key = deleted.group(1)
-        null = _null_default(key)
+        null = _null_default(key, overrides)
         if null is not None:
+            what = f" ({null})" if null else ""
             return (
-                f"~{key}: Hydra deletes only a key that holds a value, and {key} is null by "
-                f"default ({null}): leave it out, or set {key}=<value>"
+                f"~{key}: Hydra deletes only a key that holds a value, and {key} is null in "
+                f"this config{what}: leave it out, or set {key}=<value>"
             ), 2
         return (
             f"~{key}: Hydra deletes only a key that holds a value, and {key} is null or not in "

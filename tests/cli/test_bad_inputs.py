@@ -249,25 +249,55 @@ def test_bad_input_is_refused_naming_its_key(overrides, key):
     assert got.code == 2, got
 
 
-@pytest.mark.parametrize("key", ["gp.fit.lr", "gp.fit.nope", "sim.nope"])
-def test_deleting_a_null_or_absent_key_says_which_it_may_be(key):
-    """``~gp.fit.lr``: the key is null by default, which Hydra reads as absent ("'gp.fit.lr'
-    does not exist", untrue); the line says that it is null, what its null stands for (the
-    defaults, from conf/gp/exact.yaml's comment), and what to do; a key in no config, that it
-    is null or absent."""
-    got = refusal([f"~{key}"])
+def _comment(path, key: str) -> str:
+    """The comment of a yaml line ``key: ...`` and of the comment lines under it, joined."""
+    lines = (CONF / path).read_text().splitlines()
+    at = next(i for i, line in enumerate(lines) if line.strip().startswith(f"{key}:"))
+    parts = [lines[at].split("#", 1)[1].strip()]
+    for line in lines[at + 1 :]:
+        if not line.strip().startswith("#"):
+            break
+        parts.append(line.strip().lstrip("#").strip())
+    return " ".join(parts)
+
+
+#: ~key of a key that is null in the composed config: the yaml its null is commented in
+NULL_KEYS = [
+    ([], "gp.fit.lr", "gp/exact.yaml", "lr"),
+    (["gp=sgpr"], "gp.fit.lr", "gp/exact.yaml", "lr"),  # sgpr.yaml extends exact.yaml
+    (["gp/data=variance"], "gp.data.acquire_until", "gp/data/variance.yaml", "acquire_until"),
+    ([], "graph.distances", None, None),  # null in tetra's node, commented nowhere there
+]
+
+
+@pytest.mark.parametrize("extra,key,path,name", NULL_KEYS, ids=[k for _, k, *_ in NULL_KEYS])
+def test_deleting_a_null_key_says_it_is_null_and_what_null_stands_for(extra, key, path, name):
+    """``~gp.fit.lr``: the key is null in the config, which Hydra reads as absent ("'gp.fit.lr'
+    does not exist", untrue); the line says that it is null and what its null stands for, from
+    the chosen option's yaml (the defaults, for gp.fit.lr), and what to do."""
+    got = refusal([*extra, f"~{key}"])
     assert got.stage == "compose" and got.code == 2 and got.lines == 1, got
+    what = f" ({_comment(path, name)})" if path else ""
+    assert got.line == (
+        f"~{key}: Hydra deletes only a key that holds a value, and {key} is null in this "
+        f"config{what}: leave it out, or set {key}=<value>"
+    )
     if key == "gp.fit.lr":
-        comment = next(
-            line.split("#", 1)[1].strip()
-            for line in (CONF / "gp" / "exact.yaml").read_text().splitlines()
-            if line.strip().startswith("lr:")
-        )
-        assert "(null: 0.05)" in comment and "(null: 1, L-BFGS-B's)" in got.line
-        assert got.line.startswith(f"~{key}: Hydra deletes only a key that holds a value, and "
-                                   f"{key} is null by default ({comment}")  # fmt: skip
-        assert got.line.endswith(f"leave it out, or set {key}=<value>")
-        return
+        assert "(null: 0.05)" in got.line and "(null: 1, L-BFGS-B's)" in got.line
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [["~gp.fit.nope"], ["~sim.nope"], ["~gp.data.acquire_until"], ["~bound.omega", "~bound"]],
+    ids=["gp", "sim", "other-option", "group-dropped"],
+)
+def test_deleting_an_absent_key_says_it_is_null_or_absent(overrides):
+    """A key of no config, one that only another option of its group has (gp/data=first
+    has no acquire_until; window's is 10), or one of a dropped group: null or absent, and
+    no option's comment."""
+    key = overrides[0][1:]
+    got = refusal(overrides)
+    assert got.stage == "compose" and got.code == 2 and got.lines == 1, got
     assert got.line == (
         f"~{key}: Hydra deletes only a key that holds a value, and {key} is null or not in the "
         f"config: leave it out, or set {key}=<value>"

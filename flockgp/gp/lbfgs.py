@@ -64,7 +64,11 @@ def batched_lbfgs(
     The line search's first trial is the quasi-Newton step 1; with no curvature pairs it is
     ``lr / |g|_2`` along -g, a step of length ``lr`` (L-BFGS-B's first step at ``lr`` = 1:
     Byrd, Lu, Nocedal and Zhu's code, ``lnsrlb``, ``stp = min(1 / dnorm, stpmx)``, where
-    ``stpmx`` is 1e10 without bounds). It doubles the step while the sufficient
+    ``stpmx`` is 1e10 without bounds); where |g|^2 overflows (entries above 1e154), the same
+    step as ``lr`` along -g / max|g|, and a curvature pair whose |y|^2 overflows enters
+    s^T y / |y|^2 in units of max|y|, so that a steep objective takes the iterates of the
+    same objective scaled down (not covered: a slope |g|^2 / max|g| beyond the float64 range,
+    gradient entries near 1e308). It doubles the step while the sufficient
     decrease holds and the slope is still too steep, and once a trial has failed to
     decrease, tries the minimizer of the cubic through the bracket's ends (Nocedal and
     Wright, eq. 3.59), safeguarded (:func:`_next_step`).
@@ -272,13 +276,23 @@ def batched_lbfgs(
                 g_new = torch.where(accept.unsqueeze(1), gt, g_lo)
                 s = step.unsqueeze(1) * d
                 y = g_new - g
-                sy = (s * y).sum(1)
+                sy, yy = (s * y).sum(1), (y * y).sum(1)
+                ratio = sy / yy  # gamma
+                # where |y|^2 overflows, s^T y and gamma in units of max|y|: a gamma of 0 would
+                # confine every later direction to the span of the stored steps
+                wide = ~torch.isfinite(yy) & torch.isfinite(y).all(1)
+                if bool(wide.any()):
+                    top = torch.where(wide, y.abs().amax(1), 1.0)
+                    unit = y / top.unsqueeze(1)
+                    s_unit = (s * unit).sum(1)
+                    sy = torch.where(wide, s_unit * top, sy)
+                    ratio = torch.where(wide, s_unit / (unit * unit).sum(1) / top, ratio)
                 ok = moved & (sy > 1e-10)
                 slot = pushed % LBFGS_HISTORY
                 hist_s[slot, rows] = torch.where(ok.unsqueeze(1), s, hist_s[slot, rows])
                 hist_y[slot, rows] = torch.where(ok.unsqueeze(1), y, hist_y[slot, rows])
                 rho[slot, rows] = torch.where(ok, 1.0 / torch.where(ok, sy, 1.0), rho[slot, rows])
-                gamma = torch.where(ok, sy / torch.where(ok, (y * y).sum(1), 1.0), gamma)
+                gamma = torch.where(ok, ratio, gamma)
                 pushed += ok
                 scale = torch.maximum(f.abs(), f_new.abs()).clamp(min=1.0)
                 converged = (

@@ -320,3 +320,25 @@ def test_a_gradient_whose_square_overflows_still_takes_the_unit_step(scale):
     assert math.isinf(float((torch.tensor(4.0 * scale, dtype=DT)) ** 2))
     assert float(x[0, 0]) == pytest.approx(2.0, abs=1e-6)
     assert float(x[1, 0]) == float(alone[0, 0])
+
+
+@pytest.mark.parametrize("positive", [False, True], ids=["plain", "log-coordinates"])
+@pytest.mark.parametrize("scale", [1e160, 1e200])
+def test_curvature_pairs_whose_square_overflows_keep_the_iterates_of_a_smaller_scale(
+    scale, positive
+):
+    """L-BFGS is invariant to scaling the objective: s (p - 5)^4 summed over two entries,
+    at a scale where |y|^2 of the curvature pairs overflows, takes the iterates of the same
+    problem at 1e140 (where nothing overflows) and reaches the minimum (5, 5); gamma =
+    s^T y / |y|^2 computed as inf / inf or x / inf = 0 stalled it far from there."""
+
+    def solve(c):
+        p = torch.nn.Parameter(torch.tensor([[0.0, 1.0]], dtype=DT))
+        batched_lbfgs([p], lambda: c * ((p - 5.0) ** 4).sum(1), (1,), 1.0, 100, positive=[positive])
+        return p.detach()[0]
+
+    reference, got = solve(1e140), solve(scale)
+    first = torch.tensor([500.0 * scale, 500.0 * 1e140], dtype=DT)  # |g| at the start, ~|y|
+    assert first.square().isinf().tolist() == [True, False]
+    torch.testing.assert_close(got, reference, rtol=1e-12, atol=0)
+    torch.testing.assert_close(got, torch.full((2,), 5.0, dtype=DT), rtol=0, atol=1e-6)

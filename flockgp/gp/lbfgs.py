@@ -325,11 +325,20 @@ def _next_step(t, lo, f_lo, d_lo, hi, f_hi, d_hi) -> Tensor:
     """The next trial step of each line search: 2 t while no trial failed to decrease (hi
     infinite), else the minimizer of the cubic through the bracket's ends (values and slopes,
     Nocedal and Wright, eq. 3.59), kept a tenth of the bracket from either end; the bracket's
-    midpoint where the cubic has no minimizer or the end hi is not finite."""
+    midpoint where the cubic has no minimizer or the end hi is not finite. The cubic's
+    discriminant is scaled where its products overflow (unchanged to the bit otherwise)."""
     width = hi - lo
     d1 = d_lo + d_hi - 3.0 * (f_lo - f_hi) / (lo - hi)
     d2sq = d1 * d1 - d_lo * d_hi
     d2 = d2sq.clamp(min=0.0).sqrt()
+    # slopes beyond 1e154 (a gradient beyond 1e77 along -g): d1^2 - d_lo d_hi in units of the
+    # largest of the three (More and Thuente's dcstep), where the products overflow
+    wide = ~torch.isfinite(d2sq) & torch.isfinite(d1) & torch.isfinite(d_lo) & torch.isfinite(d_hi)
+    if bool(wide.any()):
+        top = torch.where(wide, torch.maximum(d1.abs(), torch.maximum(d_lo.abs(), d_hi.abs())), 1.0)
+        unit_sq = (d1 / top).square() - (d_lo / top) * (d_hi / top)
+        d2sq = torch.where(wide, unit_sq, d2sq)
+        d2 = torch.where(wide, unit_sq.clamp(min=0.0).sqrt() * top, d2)
     cubic = hi - width * (d_hi + d2 - d1) / (d_hi - d_lo + 2.0 * d2)
     usable = torch.isfinite(cubic) & (d2sq >= 0) & torch.isfinite(f_hi)
     inside = torch.where(usable, cubic, lo + 0.5 * width)

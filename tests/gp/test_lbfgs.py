@@ -322,23 +322,57 @@ def test_a_gradient_whose_square_overflows_still_takes_the_unit_step(scale):
     assert float(x[1, 0]) == float(alone[0, 0])
 
 
-@pytest.mark.parametrize("positive", [False, True], ids=["plain", "log-coordinates"])
-@pytest.mark.parametrize("scale", [1e160, 1e200])
-def test_curvature_pairs_whose_square_overflows_keep_the_iterates_of_a_smaller_scale(
-    scale, positive
+#: (objective of p (1, 2), start, minimum): problems whose line searches need the cubic
+#: (the weighted quadratic, Rosenbrock) or whose curvature pairs carry the scale (the quartic)
+STEEP = {
+    "quartic": (lambda p: ((p - 5.0) ** 4).sum(1), [0.0, 1.0], [5.0, 5.0]),
+    "quadratic": (
+        lambda p: (
+            torch.tensor([1.0, 10.0], dtype=DT) * (p - torch.tensor([0.3, -0.2], dtype=DT)) ** 2
+        ).sum(1),
+        [-1.2, 1.0],
+        [0.3, -0.2],
+    ),
+    "rosenbrock": (
+        lambda p: (1 - p[:, 0]) ** 2 + 100 * (p[:, 1] - p[:, 0] ** 2) ** 2,
+        [-1.2, 1.0],
+        [1.0, 1.0],
+    ),
+}
+
+
+@pytest.mark.parametrize("scale", [1e160, 1e200, 1e300])
+@pytest.mark.parametrize(
+    "problem,positive",
+    [*((name, False) for name in STEEP), ("quartic", True)],  # log coordinates: p > 0
+    ids=[*STEEP, "quartic-log-coordinates"],
+)
+def test_a_steep_objective_takes_the_iterates_of_the_same_objective_scaled_down(
+    problem, positive, scale
 ):
-    """L-BFGS is invariant to scaling the objective: s (p - 5)^4 summed over two entries,
-    at a scale where |y|^2 of the curvature pairs overflows, takes the iterates of the same
-    problem at 1e140 (where nothing overflows) and reaches the minimum (5, 5); gamma =
-    s^T y / |y|^2 computed as inf / inf or x / inf = 0 stalled it far from there."""
+    """L-BFGS is invariant to scaling the objective: at a scale where |g|^2, the curvature
+    pairs' |y|^2 or the line search's cubic (products of slopes) overflow, a problem takes
+    the iterates of the same problem at 1e20 (where nothing overflows), as many evaluations,
+    and reaches its minimum (closed form; the quartic, whose flat minimum amplifies round-off,
+    only the minimum). A gamma = s^T y / |y|^2 of inf / inf or x / inf = 0
+    stalled it far from there; an overflowing cubic fell back to the bracket's midpoint."""
+    objective, start, minimum = STEEP[problem]
 
     def solve(c):
-        p = torch.nn.Parameter(torch.tensor([[0.0, 1.0]], dtype=DT))
-        batched_lbfgs([p], lambda: c * ((p - 5.0) ** 4).sum(1), (1,), 1.0, 100, positive=[positive])
-        return p.detach()[0]
+        p = torch.nn.Parameter(torch.tensor([start], dtype=DT))
+        calls = []
 
-    reference, got = solve(1e140), solve(scale)
-    first = torch.tensor([500.0 * scale, 500.0 * 1e140], dtype=DT)  # |g| at the start, ~|y|
+        def loss():
+            calls.append(1)
+            return c * objective(p)
+
+        batched_lbfgs([p], loss, (1,), 1.0, 100, positive=[positive])
+        return p.detach()[0], len(calls)
+
+    (reference, n_ref), (got, n_got) = solve(1e20), solve(scale)
+    first = torch.tensor([500.0 * scale, 500.0 * 1e20], dtype=DT)  # about |g| at the start
     assert first.square().isinf().tolist() == [True, False]
-    torch.testing.assert_close(got, reference, rtol=1e-12, atol=0)
-    torch.testing.assert_close(got, torch.full((2,), 5.0, dtype=DT), rtol=0, atol=1e-6)
+    if problem != "quartic":  # the quartic's flat minimum amplifies the scalings' round-off
+        assert n_got == n_ref
+        torch.testing.assert_close(got, reference, rtol=1e-12, atol=0)
+    torch.testing.assert_close(got, torch.tensor(minimum, dtype=DT), rtol=0, atol=1e-6)

@@ -17,8 +17,11 @@ Exit codes: 0 done; 2 bad input (one line on stderr naming the key and value, no
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import itertools
 import logging
+import math
 import os
 import re
 import signal
@@ -120,6 +123,31 @@ class ConfigError(ValueError):
     def __init__(self, key: str, value: object, why: str):
         self.key, self.value, self.why = key, value, why
         super().__init__(f"{key}={value!r}: {why}")
+
+    @classmethod
+    def from_line(cls, line: str) -> ConfigError:
+        """The error of a composition's one-line message (:func:`composition_error`),
+        ``key=value: why`` or ``~key: why``, its text kept as it is.
+
+        Args:
+            line: the message.
+
+        Returns:
+            ConfigError: ``str()`` the line, ``key`` and ``value`` read from it (``value``
+            None for ``~key``).
+        """
+        head, _, why = line.partition(": ")
+        key, _, value = head.lstrip("~+").partition("=")
+        try:  # the line shows the value as repr() does
+            value = ast.literal_eval(value) if value else None
+        except (ValueError, SyntaxError):
+            pass
+        err = cls(key, value, why)
+        err.args = (line,)
+        return err
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else super().__str__()
 
 
 def _unwrap(exc: BaseException) -> BaseException:
@@ -525,12 +553,21 @@ def run(overrides: list[str] | tuple[str, ...] = (), out_dir: str | Path | None 
 
     Raises:
         ConfigError: bad input, naming its key, as the CLI's one-line errors do (among them a
-            group given no option, ``gp=null``, or a group every run needs dropped,
-            ``~disturbance``).
+            group given no option, ``gp=null``, a group every run needs dropped,
+            ``~disturbance``, and every override that does not compose: its line is the
+            CLI's).
     """
     _check_groups(overrides)
+    try:
+        cfg = compose(overrides)
+    except Exception as exc:  # as main(): what composing raises, Hydra's or in its loader
+        if not isinstance(exc, HydraException | OmegaConfBaseException) and not _in_composition(
+            exc
+        ):
+            raise
+        raise ConfigError.from_line(composition_error(exc, overrides)[0]) from None
     with _speaking():
-        return run_config(compose(overrides), out_dir, overrides)
+        return run_config(cfg, out_dir, overrides)
 
 
 @contextmanager
@@ -735,31 +772,74 @@ def _in_composition(exc: BaseException) -> bool:
     return False
 
 
+#: the most jobs of a sweep that a refused ``~key`` composes to tell whether key is null
+NULL_CHECK_JOBS = 16
+
+
+def _jobs_overrides(overrides) -> list[list[str]] | None:
+    """The overrides of each job of the command line (one job without a sweep), the flags
+    (``-m``) left out; None where they do not parse or make more than NULL_CHECK_JOBS jobs."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    try:
+        parsed = OverridesParser.create().parse_overrides(
+            [str(o) for o in overrides if not str(o).startswith("-")]
+        )
+        each = [
+            [f"{o.get_key_element()}={v}" for v in o.sweep_string_iterator()]
+            if o.is_sweep_override()
+            else [o.input_line]
+            for o in parsed
+        ]
+    except Exception:  # noqa: BLE001 - what Hydra's parser refuses: the first error stands
+        return None
+    if math.prod(len(e) for e in each) > NULL_CHECK_JOBS:
+        return None
+    return [list(job) for job in itertools.product(*each)]
+
+
 def _null_default(key: str, overrides) -> str | None:
-    """Whether ``key`` is null in the config the other overrides compose, and what its null
-    stands for: None where it is not there (or they do not compose), else the comment on it
-    in the yaml of its group's chosen option, or of an option of the group that the chosen
-    one's defaults extend (``gp.fit.lr`` in gp/exact.yaml, which gp/sgpr.yaml extends: "adam:
-    the step size (null: 0.05); ..."), "" where none has one."""
+    """Whether ``key`` is null in the config the other overrides compose (in every job of a
+    sweep), and what its null stands for: None where it is not null there (or they do not
+    compose), else "this config" (a sweep's: "every job's config") with the comment on it in
+    the yaml of its group's chosen option, or of an option of the group that the chosen one's
+    defaults extend (``gp.fit.lr`` in gp/exact.yaml, which gp/sgpr.yaml extends: "this config
+    (adam: the step size (null: 0.05); ...)"), bare where none has one, the jobs' options
+    differ in it, or the command line sets it null itself."""
     from hydra import compose as _compose
     from hydra import initialize_config_module
     from hydra.core.global_hydra import GlobalHydra
 
     deletion = f"~{key}"
-    rest = [str(o) for o in overrides if str(o).split("=", 1)[0] != deletion]
-    compose_rest = partial(_compose, config_name="config", overrides=rest, return_hydra_config=True)
-    try:
-        if GlobalHydra.instance().is_initialized():
-            cfg = compose_rest()
-        else:
-            with initialize_config_module(config_module="flockgp.conf", version_base="1.3"):
+    jobs = _jobs_overrides(o for o in overrides if str(o).split("=", 1)[0] != deletion)
+    comments = set()
+    for rest in jobs or ():
+        compose_rest = partial(
+            _compose, config_name="config", overrides=rest, return_hydra_config=True
+        )
+        try:
+            if GlobalHydra.instance().is_initialized():
                 cfg = compose_rest()
-    except Exception:  # noqa: BLE001 - a second composition error: say what the first says
+            else:
+                with initialize_config_module(config_module="flockgp.conf", version_base="1.3"):
+                    cfg = compose_rest()
+        except Exception:  # noqa: BLE001 - a second composition error: say what the first says
+            return None
+        absent = object()
+        if OmegaConf.select(cfg, key, default=absent, throw_on_missing=False) is not None:
+            return None
+        set_here = any(o.split("=", 1)[0].lstrip("+") == key for o in rest)  # threads=null
+        comments.add("" if set_here else _null_comment(key, cfg.hydra.runtime.choices))
+    if not comments:
         return None
-    absent = object()
-    if OmegaConf.select(cfg, key, default=absent, throw_on_missing=False) is not None:
-        return None
-    choices = cfg.hydra.runtime.choices
+    comment = comments.pop() if len(comments) == 1 else ""
+    where = "this config" if len(jobs) == 1 else "every job's config"
+    return f"{where} ({comment})" if comment else where
+
+
+def _null_comment(key: str, choices) -> str:
+    """The comment on ``key`` in the yaml of its group's chosen option (``choices``: Hydra's
+    runtime choices) or of the options it extends; "" where none has one."""
     group = max((g for g in GROUPS if key.startswith(g.replace("/", ".") + ".")), key=len,
                 default=None)  # fmt: skip
     conf = files("flockgp.conf")
@@ -804,10 +884,9 @@ def composition_error(exc: BaseException, overrides=()) -> tuple[str, int]:
         key = deleted.group(1)
         null = _null_default(key, overrides)
         if null is not None:
-            what = f" ({null})" if null else ""
             return (
                 f"~{key}: Hydra deletes only a key that holds a value, and {key} is null in "
-                f"this config{what}: leave it out, or set {key}=<value>"
+                f"{null}: leave it out, or set {key}=<value>"
             ), 2
         return (
             f"~{key}: Hydra deletes only a key that holds a value, and {key} is null or not in "

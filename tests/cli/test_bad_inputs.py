@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 
+import _forkcli as forkcli
 import pytest
 from _helpers import CONF, refusal
 from _tiers import quick_sample
@@ -284,6 +285,36 @@ def test_deleting_a_null_key_says_it_is_null_and_what_null_stands_for(extra, key
     )
     if key == "gp.fit.lr":
         assert "(null: 0.05)" in got.line and "(null: 1, L-BFGS-B's)" in got.line
+
+
+@pytest.mark.parametrize(
+    "args,where",
+    [
+        (["-m", "gp=exact,sgpr", "~gp.fit.lr"], "every job's config (COMMENT)"),
+        (["--multirun", "seed=0,1", "~gp.fit.lr"], "every job's config (COMMENT)"),
+        (["gp.fit.lr=null", "~gp.fit.lr"], "this config"),  # its null is the user's, not the yaml's
+        (["-m", "gp/data=window,variance", "~gp.data.acquire_until"], None),  # window's is 10
+    ],
+    ids=["sweep", "multirun-flag", "set-null", "null-in-one-job"],
+)
+def test_deleting_a_null_key_of_a_sweep_or_set_null_says_where(tmp_path, args, where):
+    """The real CLI: under -m the line says the key is null in every job's config, where it
+    is (each job composed), with the yaml's comment; a key the command line set null itself
+    gets no comment; a key null in some jobs only, null or absent. Exit 2, no sweep dir."""
+    key = args[-1][1:]
+    got = forkcli.cli(tmp_path, *args, "sim.T=0.05", "figures=false")
+    assert got.returncode == 2, got.stderr
+    lines = got.stderr.strip().splitlines()
+    assert len(lines) == 1, got.stderr
+    if where is None:
+        said = "null or not in the config"
+    else:
+        said = "null in " + where.replace("COMMENT", _comment("gp/exact.yaml", "lr"))
+    assert lines[0] == (
+        f"flockgp: error: ~{key}: Hydra deletes only a key that holds a value, and {key} is "
+        f"{said}: leave it out, or set {key}=<value>"
+    )
+    assert not any(tmp_path.iterdir())
 
 
 @pytest.mark.parametrize(

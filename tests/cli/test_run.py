@@ -244,6 +244,26 @@ def test_the_python_run_refuses_a_group_without_an_option_as_the_cli(overrides, 
 
 
 @pytest.mark.parametrize(
+    "override,key,value",
+    [("~gp.fit.lr", "gp.fit.lr", None), ("gp.budget=abc", "gp.budget", "abc"),
+     ("kernel=foo", "kernel", "foo"), ("sim.nope=1", "sim.nope", "1")],
+)  # fmt: skip
+def test_the_python_run_refuses_what_does_not_compose_with_the_cli_line(override, key, value):
+    """flockgp.run.run: an override that does not compose is a ConfigError whose text is the
+    CLI's one line (composition_error), naming its key and value, not Hydra's exception."""
+    from flockgp.run import composition_error, run
+
+    overrides = [override, "sim.T=0.05", "figures=false"]
+    with pytest.raises(ConfigError) as info:
+        run(overrides)
+    with pytest.raises(Exception) as raw:
+        compose(overrides)
+    assert str(info.value) == composition_error(raw.value, overrides)[0]
+    assert (info.value.key, info.value.value) == (key, value)
+    assert len(str(info.value).splitlines()) == 1
+
+
+@pytest.mark.parametrize(
     "threads,states,want",
     [("auto", 4, 1), ("auto", 65535, 1), ("auto", 65536, "cores"), (3, 4, 3), (1, 10**6, 1)],
 )

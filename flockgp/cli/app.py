@@ -17,7 +17,6 @@ Exit codes: 0 done; 2 bad input (one line on stderr naming the key and value, no
 
 from __future__ import annotations
 
-import ast
 import dataclasses
 import itertools
 import logging
@@ -125,29 +124,50 @@ class ConfigError(ValueError):
         super().__init__(f"{key}={value!r}: {why}")
 
     @classmethod
-    def from_line(cls, line: str) -> ConfigError:
-        """The error of a composition's one-line message (:func:`composition_error`),
-        ``key=value: why`` or ``~key: why``, its text kept as it is.
+    def from_line(cls, line: str, overrides=()) -> ConfigError:
+        """The error of a composition's one-line message (:func:`composition_error`), its
+        text kept as it is, for the override of ``overrides`` that it names.
 
         Args:
-            line: the message.
+            line: the message (``key=value: why``, ``~key: why``, or Hydra's own).
+            overrides: the overrides composed.
 
         Returns:
-            ConfigError: ``str()`` the line, ``key`` and ``value`` read from it (``value``
-            None for ``~key``).
+            ConfigError: ``str()`` the line, ``why`` the line; ``key`` and ``value`` those of
+            the override the line begins with (else the one it quotes, ``'sim.T'``, else the
+            first that Hydra's parser refuses or reads as a sweep), the value as written
+            (None for ``~key``); ``key`` "" where none is found.
         """
-        head, _, why = line.partition(": ")
-        key, _, value = head.lstrip("~+").partition("=")
-        try:  # the line shows the value as repr() does
-            value = ast.literal_eval(value) if value else None
-        except (ValueError, SyntaxError):
-            pass
-        err = cls(key, value, why)
+        given = {}
+        for o in map(str, overrides):  # the last of a key wins, as in Hydra
+            head, eq, tail = o.partition("=")
+            given[head.lstrip("~+")] = tail if eq else None
+        keys = sorted(given, key=len, reverse=True)
+        begins = [k for k in keys if re.match(rf"[~+]*{re.escape(k)}[=:]", line)]
+        quoted = [k for k in keys if f"'{k}'" in line]
+        key = (begins or quoted or [_unparsed(overrides)])[0]
+        err = cls(key, given.get(key), line)
         err.args = (line,)
         return err
 
     def __str__(self) -> str:
         return str(self.args[0]) if self.args else super().__str__()
+
+
+def _unparsed(overrides) -> str:
+    """The key of the first override that Hydra's parser refuses or reads as a sweep (a
+    message that names no key: ``mismatched input``, ``Ambiguous value``); "" where none."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parser = OverridesParser.create()
+    for o in map(str, overrides):
+        try:
+            if not parser.parse_override(o).is_sweep_override():
+                continue
+        except Exception:  # noqa: BLE001 - any refusal of the parser marks it
+            pass
+        return o.partition("=")[0].lstrip("~+")
+    return ""
 
 
 def _unwrap(exc: BaseException) -> BaseException:
@@ -565,9 +585,14 @@ def run(overrides: list[str] | tuple[str, ...] = (), out_dir: str | Path | None 
             exc
         ):
             raise
-        raise ConfigError.from_line(composition_error(exc, overrides)[0]) from None
-    with _speaking():
-        return run_config(cfg, out_dir, overrides)
+        line = composition_error(exc, overrides)[0]
+        raise ConfigError.from_line(line, overrides) from None
+    try:
+        with _speaking():
+            return run_config(cfg, out_dir, overrides)
+    except OmegaConfBaseException as exc:  # resolved as it runs: `sim.T='${nope}'`, as main()
+        line = composition_error(exc, overrides)[0]
+        raise ConfigError.from_line(line, overrides) from None
 
 
 @contextmanager
@@ -811,6 +836,7 @@ def _null_default(key: str, overrides) -> str | None:
     from hydra.core.global_hydra import GlobalHydra
 
     deletion = f"~{key}"
+    multirun = any(str(o) in ("-m", "--multirun") for o in overrides)
     jobs = _jobs_overrides(o for o in overrides if str(o).split("=", 1)[0] != deletion)
     comments = set()
     for rest in jobs or ():
@@ -825,6 +851,8 @@ def _null_default(key: str, overrides) -> str | None:
                     cfg = compose_rest()
         except Exception:  # noqa: BLE001 - a second composition error: say what the first says
             return None
+        if multirun and OmegaConf.select(cfg, "hydra.sweeper.params"):  # a preset's sweep:
+            return None  # its jobs are not the command line's
         absent = object()
         if OmegaConf.select(cfg, key, default=absent, throw_on_missing=False) is not None:
             return None
@@ -922,6 +950,9 @@ def composition_error(exc: BaseException, overrides=()) -> tuple[str, int]:
         below = [k for k in given if k.startswith(f"{key}.")]  # a path through the unknown key
         if key not in given and below:
             key, why = below[-1], f"{key.rpartition('.')[2]} {why}"
+    deleting = any(o.partition("=")[0] == f"~{key}" for o in map(str, overrides))
+    if deleting and "deletion" in why:  # `~sim.T` beside `sim.T=0.05`: the deletion's line
+        return f"~{key}: {why}", 2
     if key in given:
         value = f"={given[key]!r}"
     elif getattr(cause, "value", None) is not None:  # a key inside the override's value

@@ -294,8 +294,9 @@ def test_deleting_a_null_key_says_it_is_null_and_what_null_stands_for(extra, key
         (["--multirun", "seed=0,1", "~gp.fit.lr"], "every job's config (COMMENT)"),
         (["gp.fit.lr=null", "~gp.fit.lr"], "this config"),  # its null is the user's, not the yaml's
         (["-m", "gp/data=window,variance", "~gp.data.acquire_until"], None),  # window's is 10
+        (["-m", "experiment=ablation_gp", "~gp.fit.lr"], None),  # the preset's own sweep
     ],
-    ids=["sweep", "multirun-flag", "set-null", "null-in-one-job"],
+    ids=["sweep", "multirun-flag", "set-null", "null-in-one-job", "preset-sweep"],
 )
 def test_deleting_a_null_key_of_a_sweep_or_set_null_says_where(tmp_path, args, where):
     """The real CLI: under -m the line says the key is null in every job's config, where it
@@ -315,6 +316,14 @@ def test_deleting_a_null_key_of_a_sweep_or_set_null_says_where(tmp_path, args, w
         f"{said}: leave it out, or set {key}=<value>"
     )
     assert not any(tmp_path.iterdir())
+
+
+def test_deleting_a_typed_key_names_the_deletion_not_the_value_beside_it():
+    """``~sim.T`` beside ``sim.T=0.05`` (refusal's base): the line is the deletion's,
+    ``~sim.T: ...``, not ``sim.T='0.05': ...``."""
+    got = refusal(["~sim.T"])
+    assert got.stage == "compose" and got.code == 2 and got.lines == 1, got
+    assert got.line == "~sim.T: SimConf (DictConfig) does not support deletion"
 
 
 @pytest.mark.parametrize(

@@ -243,14 +243,23 @@ def test_the_python_run_refuses_a_group_without_an_option_as_the_cli(overrides, 
     assert str(info.value).startswith(line), str(info.value)
 
 
-@pytest.mark.parametrize(
-    "override,key,value",
-    [("~gp.fit.lr", "gp.fit.lr", None), ("gp.budget=abc", "gp.budget", "abc"),
-     ("kernel=foo", "kernel", "foo"), ("sim.nope=1", "sim.nope", "1")],
-)  # fmt: skip
+#: (override, its key, its value as written): overrides that do not compose, among them
+#: values holding ": " or "=", and lines of Hydra's that begin with no key
+UNCOMPOSED = [
+    ("~gp.fit.lr", "gp.fit.lr", None), ("gp.budget=abc", "gp.budget", "abc"),
+    ("kernel=foo", "kernel", "foo"), ("sim.nope=1", "sim.nope", "1"),
+    ("gp.budget='a: b'", "gp.budget", "'a: b'"), ("gp.budget={a: 1}", "gp.budget", "{a: 1}"),
+    ("gp.budget=1,2", "gp.budget", "1,2"), ("gp.budget=range(1,3)", "gp.budget", "range(1,3)"),
+    ("gp.budget=a=b", "gp.budget", "a=b"), ("+seed=1", "seed", "1"),
+    ("graph@x=tetra", "graph@x", "tetra"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("override,key,value", UNCOMPOSED)
 def test_the_python_run_refuses_what_does_not_compose_with_the_cli_line(override, key, value):
     """flockgp.run.run: an override that does not compose is a ConfigError whose text is the
-    CLI's one line (composition_error), naming its key and value, not Hydra's exception."""
+    CLI's one line (composition_error), naming its key and its value as written, not Hydra's
+    exception."""
     from flockgp.run import composition_error, run
 
     overrides = [override, "sim.T=0.05", "figures=false"]
@@ -261,6 +270,18 @@ def test_the_python_run_refuses_what_does_not_compose_with_the_cli_line(override
     assert str(info.value) == composition_error(raw.value, overrides)[0]
     assert (info.value.key, info.value.value) == (key, value)
     assert len(str(info.value).splitlines()) == 1
+
+
+@pytest.mark.parametrize("value", ["${nope}", "${sim.nope}"])
+def test_the_python_run_refuses_an_interpolation_it_resolves_late(value):
+    """An interpolation that composes but does not resolve (``sim.T=${nope}``: resolved as
+    the run builds) is a ConfigError with the CLI's line, not OmegaConf's exception."""
+    from flockgp.run import run
+
+    with pytest.raises(ConfigError) as info:
+        run([f"sim.T={value}", "figures=false"])
+    assert str(info.value).startswith(f"sim.T={value!r}: Interpolation key ")
+    assert (info.value.key, info.value.value) == ("sim.T", value)
 
 
 @pytest.mark.parametrize(

@@ -11,6 +11,7 @@ from collections.abc import Mapping
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
 
 __all__ = ["RULE_COLOR", "bound_figure", "report_figure"]
 
@@ -65,7 +66,7 @@ def bound_figure(
     t = np.asarray(t, dtype=float)
     err = np.asarray(err_norm, dtype=float)
     err = err[:, None] if err.ndim == 1 else err
-    fig = Figure(figsize=(9.0, 4.4), layout="constrained")
+    fig = Figure(figsize=(9.0, 5.2), layout="constrained")
     ax = fig.add_subplot()
     floor = np.finfo(float).tiny
     if err.shape[1] > 1:
@@ -115,9 +116,32 @@ def bound_figure(
         "the late |(e, delta)| (the second half after the last switch) lies inside / outside"
     )
     ax.set_title(head + ("\n" + title.replace("; ", "\n", 1) if title else ""), fontsize=9)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    _legend(fig, ax, list(b_per_rule))
     ax.grid(True, which="both", alpha=0.3)
     return fig
+
+
+def _legend(fig: Figure, ax, rules: list[str]) -> None:
+    """The legend below the axes, a column per beta rule (its radii, then its T_epsilon) after
+    a column of the rest (the curve, the batch's band, the last switch): columns, not one
+    long list, so that each rule's verdicts read together."""
+    handles, labels = ax.get_legend_handles_labels()
+    columns: list[list] = [[] for _ in range(len(rules) + 1)]
+    for h, label in zip(handles, labels, strict=True):
+        at = [i for i, r in enumerate(rules) if label.endswith(f", {r}") or f", {r}:" in label]
+        columns[at[0] + 1 if at else 0].append((h, label))
+    columns = [c for c in columns if c]
+    rows = max(len(c) for c in columns)
+    blank = (Rectangle((0, 0), 1, 1, alpha=0.0), "")
+    entries = [e for c in columns for e in c + [blank] * (rows - len(c))]  # column-major
+    fig.legend(
+        [h for h, _ in entries],
+        [label for _, label in entries],
+        loc="outside lower center",
+        ncols=len(columns),
+        fontsize=7,
+        frameon=False,
+    )
 
 
 def report_figure(metrics: dict, arrays: dict, title: str = "", member: int = 0) -> Figure:

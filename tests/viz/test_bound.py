@@ -31,6 +31,32 @@ def test_bound_figure(batch, member):
     np.testing.assert_allclose(ax.get_lines()[0].get_ydata(), err.reshape(len(t), -1)[:, member])
 
 
+@pytest.mark.parametrize("batch", [1, 2])
+def test_the_legend_reads_a_column_per_rule(batch):
+    """The legend below the axes: a first column of the curve (and the batch's band) and the
+    last switch, then one column per rule holding its radii and T_epsilon, in the rules'
+    order, blank-padded to equal length (matplotlib fills a legend's columns in turn)."""
+    from flockgp.viz.bound import bound_figure
+
+    t = np.linspace(0, 10, 101)
+    err = np.exp(-t)[:, None] * np.arange(1, batch + 1) * 1e3 + 1.0
+    b = {"srinivas": 1e4, "chowdhury": 5.0, "fiedler": 4.0}
+    fig = bound_figure(t, err if batch > 1 else err[:, 0], b, {"chowdhury": 6.5, "fiedler": None},
+                       b_gain={"fiedler": 2.0, "srinivas": 3e3}, b_law17={"fiedler": 9.0},
+                       t_switch=5.0)  # fmt: skip
+    assert not fig.axes[0].get_legend() and len(fig.legends) == 1
+    texts = [x.get_text() for x in fig.legends[0].get_texts()]
+    rows = len(texts) // 4
+    assert len(texts) == 4 * rows
+    columns = [texts[i * rows : (i + 1) * rows] for i in range(4)]
+    first = ["|(e, delta)|"] if batch == 1 else ["batch min-max (2)", "|(e, delta)|, member 0"]
+    assert [x for x in columns[0] if x] == [*first, "last data switch, 5 s"]
+    assert [x for x in columns[1] if x] == ["b, srinivas: 1e+04", "gain-aware, srinivas: 3e+03"]
+    assert [x for x in columns[2] if x] == ["b, chowdhury: 5", "T_epsilon, chowdhury: 6.5 s"]
+    assert [x for x in columns[3] if x] == ["b, fiedler: 4", "gain-aware, fiedler: 2",
+                                            "law (17), fiedler: 9"]  # fmt: skip
+
+
 def test_core_bound_imports_no_matplotlib():
     code = "import sys, flockgp.bound; print('matplotlib' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

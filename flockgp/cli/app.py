@@ -150,9 +150,6 @@ class ConfigError(ValueError):
         err.args = (line,)
         return err
 
-    def __str__(self) -> str:
-        return str(self.args[0]) if self.args else super().__str__()
-
 
 def _unparsed(overrides) -> str:
     """The key of the first override that Hydra's parser refuses or reads as a sweep (a
@@ -551,14 +548,24 @@ def run_config(cfg: DictConfig, out_dir: str | Path | None = None, overrides=())
 
 def compose(overrides: list[str] | tuple[str, ...] = ()) -> DictConfig:
     """The composed run config for CLI-style ``overrides``, for use from Python or notebooks."""
+    return _composed(overrides)
+
+
+def _composed(overrides, hydra: bool = False) -> DictConfig:
+    """Hydra's composition of the packaged config under ``overrides``, in the Hydra already
+    initialized (a run's) or in one of its own; ``hydra``: with the ``hydra`` node (its
+    runtime choices)."""
     from hydra import compose as _compose
     from hydra import initialize_config_module
     from hydra.core.global_hydra import GlobalHydra
 
+    run = partial(
+        _compose, config_name="config", overrides=list(overrides), return_hydra_config=hydra
+    )
     if GlobalHydra.instance().is_initialized():
-        return _compose(config_name="config", overrides=list(overrides))
+        return run()
     with initialize_config_module(config_module="flockgp.conf", version_base="1.3"):
-        return _compose(config_name="config", overrides=list(overrides))
+        return run()
 
 
 def run(overrides: list[str] | tuple[str, ...] = (), out_dir: str | Path | None = None) -> dict:
@@ -831,24 +838,13 @@ def _null_default(key: str, overrides) -> str | None:
     defaults extend (``gp.fit.lr`` in gp/exact.yaml, which gp/sgpr.yaml extends: "this config
     (adam: the step size (null: 0.05); ...)"), bare where none has one, the jobs' options
     differ in it, or the command line sets it null itself."""
-    from hydra import compose as _compose
-    from hydra import initialize_config_module
-    from hydra.core.global_hydra import GlobalHydra
-
     deletion = f"~{key}"
     multirun = any(str(o) in ("-m", "--multirun") for o in overrides)
     jobs = _jobs_overrides(o for o in overrides if str(o).split("=", 1)[0] != deletion)
     comments = set()
     for rest in jobs or ():
-        compose_rest = partial(
-            _compose, config_name="config", overrides=rest, return_hydra_config=True
-        )
         try:
-            if GlobalHydra.instance().is_initialized():
-                cfg = compose_rest()
-            else:
-                with initialize_config_module(config_module="flockgp.conf", version_base="1.3"):
-                    cfg = compose_rest()
+            cfg = _composed(rest, hydra=True)
         except Exception:  # noqa: BLE001 - a second composition error: say what the first says
             return None
         if multirun and OmegaConf.select(cfg, "hydra.sweeper.params"):  # a preset's sweep:

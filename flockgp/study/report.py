@@ -340,25 +340,35 @@ def _lookup(metrics: dict, key: str, missing=None):
     return node
 
 
+def _raw_samples(metrics: dict, key: str) -> list:
+    """One run's values of ``key`` as metrics.json holds them: its batch members' where
+    ``members`` has them, else the scalar (``_MISSING`` where absent)."""
+    members = metrics.get("members")
+    values = members.get(key) if isinstance(members, dict) else None
+    return values if isinstance(values, list) else [_lookup(metrics, key, _MISSING)]
+
+
 def samples(metrics: dict, key: str) -> list[float]:
     """The finite samples of ``key`` in one run's metrics: its batch members' values where
     ``members`` has them, else the scalar (none where absent or null)."""
-    members = metrics.get("members")
-    values = members.get(key) if isinstance(members, dict) else None
-    if not isinstance(values, list):
-        values = [_lookup(metrics, key)]
-    out = [float(v) for v in values if _is_number(v)]
+    out = [float(v) for v in _raw_samples(metrics, key) if _is_number(v)]
     return [v for v in out if math.isfinite(v)]
 
 
 def nulls(metrics: dict, key: str) -> int:
     """How many of one run's samples of ``key`` are null (a member that never settled): its
     batch members' where ``members`` has them, else the scalar's (0 where absent)."""
-    members = metrics.get("members")
-    values = members.get(key) if isinstance(members, dict) else None
-    if not isinstance(values, list):
-        values = [_lookup(metrics, key, _MISSING)]
-    return sum(v is None for v in values)
+    return sum(v is None for v in _raw_samples(metrics, key))
+
+
+def _beside(ok: list[dict]) -> dict[str, list[dict]]:
+    """{name: metrics of each run whose variant ended ok} of every controller that the ok
+    runs ``ok`` ran beside the main one (metrics.json's ``compare``), in the order they ran."""
+    out = {}
+    for name in dict.fromkeys(n for m in ok for n in m.get("compare", {})):
+        runs = (m.get("compare", {}).get(name) for m in ok)
+        out[name] = [v for v in runs if v and v.get("status", "ok") == "ok"]
+    return out
 
 
 def check_keys(all_jobs: list[Job], keys) -> None:
@@ -449,9 +459,7 @@ def aggregate(all_jobs: list[Job], keys=DEFAULT_KEYS, declared=()) -> tuple[list
         for key in keys:
             row.stats[key] = _stats([x for m in ok for x in samples(m, key)])
             row.nulls[key] = sum(nulls(m, key) for m in ok)
-        for name in dict.fromkeys(n for m in ok for n in m.get("compare", {})):
-            runs = [m.get("compare", {}).get(name) for m in ok]
-            runs = [v for v in runs if v and v.get("status", "ok") == "ok"]
+        for name, runs in _beside(ok).items():
             if runs:
                 row.variants[name] = {
                     key: _stats([x for v in runs for x in samples(v, key)]) for key in keys
@@ -675,11 +683,7 @@ def unfilled(rows: list[Row]) -> list[str]:
     out = []
     for r in rows:
         ok = [j.metrics for j in r.jobs if j.status == "ok"]
-        runs = {None: ok}
-        for name in dict.fromkeys(n for m in ok for n in m.get("compare", {})):
-            beside = (m.get("compare", {}).get(name) for m in ok)
-            runs[name] = [v for v in beside if v and v.get("status", "ok") == "ok"]
-        for name, metrics in runs.items():
+        for name, metrics in {None: ok, **_beside(ok)}.items():
             gps = [g for g in (m.get("gp") for m in metrics) if isinstance(g, dict)]
             gps = [g for g in gps if _finite(g.get("m"))]
             short = [g for g in gps if _finite(g.get("budget")) and g["m"] < g["budget"]]

@@ -233,7 +233,12 @@ def check_initial_state(framework: Framework, sim: SimConfig, seed: int = 0) -> 
     Raises:
         ParameterError: ``max_state``, naming the initial state's largest |q| or |v| entry.
     """
-    top = float(initial_state(framework, sim, seed).abs().amax())
+    _check_max_state(initial_state(framework, sim, seed), sim)
+
+
+def _check_max_state(x0: Tensor, sim: SimConfig) -> None:
+    """:func:`check_initial_state` on the initial state x0 already made."""
+    top = float(x0.abs().amax())
     if not top <= sim.max_state:
         raise ParameterError(
             "max_state",
@@ -300,9 +305,9 @@ def simulate(
             controller.name,
             "its learner holds the data of an earlier run: make a new GPLearner for this one",
         )
-    check_initial_state(framework, sim, seed)
-    controller.bind(sim.batch, sim.torch_dtype, sim.device)
     x0 = initial_state(framework, sim, seed)
+    _check_max_state(x0, sim)  # before anything binds
+    controller.bind(sim.batch, sim.torch_dtype, sim.device)
     steps = sim.steps
     n_rec = record_count(steps, sim.record_every)
     tty = sys.stderr.isatty()
